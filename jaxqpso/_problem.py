@@ -10,6 +10,18 @@ import jax.numpy as jnp
 FIELDS = ("p0", "v0", "a0", "p1", "v1", "a1", "duration", "vmax", "amax", "jmax")
 
 
+def float_dtype(fields) -> jnp.dtype:
+    """The floating dtype that a set of fields computes in.
+
+    The promoted dtype of the fields (Python scalars are weak and follow the others); integer or
+    all-weak inputs give JAX's default float (float64 only when `jax_enable_x64` is on).
+    """
+    dtype = jnp.result_type(*fields)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    return jnp.dtype(dtype)
+
+
 class SegmentProblem(NamedTuple):
     """Boundary states, movement time and limits of a batch of segments (paper, Eq. 36-41).
 
@@ -46,12 +58,10 @@ class SegmentProblem(NamedTuple):
     def broadcast(self, dtype=None) -> SegmentProblem:
         """All fields as arrays of the common batch shape and one floating dtype.
 
-        The dtype is `dtype` if given, else the result type of the fields (float32 unless
-        float64 is enabled and some field is float64); integer inputs become floating.
+        The dtype is `dtype` if given, else the result type of the fields (see
+        `float_dtype`).
         """
         if dtype is None:
-            dtype = jnp.result_type(*(jnp.asarray(f) for f in self), jnp.float32)
-            if not jnp.issubdtype(dtype, jnp.floating):
-                dtype = jnp.float32
+            dtype = float_dtype(self)
         shape = self.batch_shape
         return SegmentProblem(*(jnp.broadcast_to(jnp.asarray(f, dtype), shape) for f in self))

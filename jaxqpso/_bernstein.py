@@ -1,0 +1,325 @@
+"""The Bernstein segment model in closed form (paper, Section 3, Eq. 36-44).
+
+Convention (public and fixed): in normalised time tau = t / T, the acceleration is
+
+    a(t) = sum_k coeffs[k] * C(n, k) * (1 - tau)**(n - k) * tau**k,      k = 0..n      (Eq. 44)
+
+Velocity and position are its integrals (Eq. 42-43) and jerk its derivative; all three are
+Bernstein polynomials again, with coefficients in closed form:
+
+    velocity (degree n + 1):  V_0 = v0,  V_k = v0 + T / (n + 1) * sum_{j<k} coeffs[j]
+    position (degree n + 2):  P_0 = p0,  P_k = p0 + T / (n + 2) * sum_{j<k} V_j
+    jerk     (degree n - 1):  J_k = n / T * (coeffs[k + 1] - coeffs[k])
+
+The four boundary conditions a(0) = a0, a(T) = a1, v(T) = v1 and p(T) = p1 (Eq. 37-39; the start
+values v(0) = v0 and p(0) = p0 hold by construction) are linear in the coefficients:
+
+    coeffs[0] = a0,   coeffs[n] = a1,
+    sum_k coeffs[k] = (n + 1) (v1 - v0) / T,
+    sum_k (n + 1 - k) coeffs[k] = (n + 1) (n + 2) (p1 - p0 - v0 T) / T**2.
+
+Everything in this module that depends only on the degree (and the number of subdivisions) is a
+constant NumPy matrix built once at trace time; everything that depends on the problem is a JAX
+array argument.
+"""
+
+from __future__ import annotations
+
+import functools
+from math import comb
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxqpso._problem import SegmentProblem, float_dtype
+
+# ---------------------------------------------------------------------------------------------
+# Constant matrices (NumPy, float64, cached per degree)
+# ---------------------------------------------------------------------------------------------
+
+
+@functools.cache
+def integral_matrix(n: int) -> np.ndarray:
+    """(n + 2, n + 1) map from degree-n coefficients to the degree-(n+1) antiderivative's.
+
+    The antiderivative that is 0 at tau = 0 of sum_k c_k b_k^n has coefficients
+    sum_{j<k} c_j / (n + 1), k = 0..n+1 (Eq. 42-43 in Bernstein form).
+    """
+    return np.tril(np.ones((n + 2, n + 1)), -1) / (n + 1)
+
+
+@functools.cache
+def derivative_matrix(n: int) -> np.ndarray:
+    """(n, n + 1) map from degree-n coefficients to those of the derivative (degree n - 1)."""
+    d = np.zeros((n, n + 1))
+    idx = np.arange(n)
+    d[idx, idx] = -n
+    d[idx, idx + 1] = n
+    return d
+
+
+@functools.cache
+def boundary_matrix(n: int) -> np.ndarray:
+    """(4, n + 1) rows of the boundary conditions on a(0), a(T), v(T) and p(T)."""
+    k = np.arange(n + 1)
+    rows = np.zeros((4, n + 1))
+    rows[0, 0] = 1.0
+    rows[1, n] = 1.0
+    rows[2] = 1.0
+    rows[3] = n + 1 - k
+    return rows
+
+
+@functools.cache
+def affine_parametrisation(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-norm particular-solution map and orthonormal null-space basis of the boundary rows.
+
+    Returns:
+      pinv: (n + 1, 4) so that coeffs_p = pinv @ rhs solves the boundary conditions with minimum norm.
+      null: (n + 1, n - 3) orthonormal basis of the coefficients that leave all four boundary
+        values unchanged. Every trajectory meeting the boundary conditions is
+        coeffs_p + null @ z, so a search over z meets them by construction.
+    """
+    if n < 3:
+        raise ValueError(f"degree must be >= 3 (four boundary conditions), got {n}")
+    a = boundary_matrix(n)
+    _, s, vt = np.linalg.svd(a)
+    null = vt[4:].T.copy()
+    pinv = np.linalg.pinv(a)
+    return pinv, null
+
+
+@functools.cache
+def subdivision_matrix(n: int, pieces: int) -> np.ndarray:
+    """(pieces * (n + 1), n + 1) Bernstein coefficients on `pieces` equal sub-intervals.
+
+    Row block i holds the coefficients of the same polynomial restricted to
+    [i / pieces, (i + 1) / pieces] and re-parametrised to [0, 1] (de Casteljau subdivision via
+    the blossom). By the convex-hull property the polynomial lies between the smallest and the
+    largest coefficient of each block, so limits imposed on these rows hold in continuous time;
+    the bound tightens as O(1 / pieces**2).
+    """
+    eye = np.eye(n + 1)
+    blocks = []
+    for i in range(pieces):
+        lo, hi = i / pieces, (i + 1) / pieces
+        block = np.empty((n + 1, n + 1))
+        for k in range(n + 1):
+            # Blossom b(lo, ..., lo, hi, ..., hi) with k arguments equal to hi.
+            c = eye
+            for u in (lo,) * (n - k) + (hi,) * k:
+                c = (1.0 - u) * c[:-1] + u * c[1:]
+            block[k] = c[0]
+        blocks.append(block)
+    return np.concatenate(blocks, axis=0)
+
+
+@functools.cache
+def gram_matrix(n: int) -> np.ndarray:
+    """(n + 1, n + 1) integrals over [0, 1] of products of degree-n Bernstein basis polynomials."""
+    k = np.arange(n + 1)
+    num = np.array([[comb(n, i) * comb(n, j) for j in k] for i in k], dtype=float)
+    den = np.array([[comb(2 * n, i + j) for j in k] for i in k], dtype=float)
+    return num / den / (2 * n + 1)
+
+
+@functools.cache
+def _binomials(n: int) -> np.ndarray:
+    return np.array([comb(n, k) for k in range(n + 1)], dtype=float)
+
+
+@functools.cache
+def _grid_basis(n: int, num: int) -> np.ndarray:
+    """(num, n + 1) degree-n Bernstein basis on a uniform grid of [0, 1], in float64."""
+    tau = np.linspace(0.0, 1.0, num)[:, None]
+    k = np.arange(n + 1)
+    return _binomials(n) * tau**k * (1.0 - tau) ** (n - k)
+
+
+# ---------------------------------------------------------------------------------------------
+# Coefficients of velocity, position and jerk (JAX)
+# ---------------------------------------------------------------------------------------------
+
+
+def _const(m: np.ndarray, dtype) -> jax.Array:
+    return jnp.asarray(m, dtype=dtype)
+
+
+def _matvec(m: np.ndarray, x: jax.Array) -> jax.Array:
+    """Apply a constant matrix to the last axis of x, written as a broadcast product and sum.
+
+    The explicit reduction keeps the arithmetic (and so the bits) independent of the batch size,
+    which a batched dot product does not promise.
+    """
+    m = _const(m, x.dtype).reshape((1,) * (x.ndim - 1) + m.shape)
+    return jnp.sum(m * x[..., None, :], axis=-1)
+
+
+def velocity_coeffs(problems: SegmentProblem, coeffs: jax.Array) -> jax.Array:
+    """Velocity Bernstein coefficients (degree n + 1), Eq. 42.
+
+    Args:
+      problems: SegmentProblem with batch shape (*batch,) (only v0 and duration are used).
+      coeffs: (*batch, n + 1) acceleration coefficients.
+
+    Returns:
+      (*batch, n + 2) coefficients of v(t) in tau = t / T.
+    """
+    n = coeffs.shape[-1] - 1
+    t = jnp.asarray(problems.duration, coeffs.dtype)[..., None]
+    v0 = jnp.asarray(problems.v0, coeffs.dtype)[..., None]
+    return v0 + t * _matvec(integral_matrix(n), coeffs)
+
+
+def position_coeffs(problems: SegmentProblem, coeffs: jax.Array) -> jax.Array:
+    """Position Bernstein coefficients (degree n + 2), Eq. 43.
+
+    Args:
+      problems: SegmentProblem with batch shape (*batch,).
+      coeffs: (*batch, n + 1) acceleration coefficients.
+
+    Returns:
+      (*batch, n + 3) coefficients of p(t) in tau = t / T.
+    """
+    n = coeffs.shape[-1] - 1
+    t = jnp.asarray(problems.duration, coeffs.dtype)[..., None]
+    p0 = jnp.asarray(problems.p0, coeffs.dtype)[..., None]
+    return p0 + t * _matvec(integral_matrix(n + 1), velocity_coeffs(problems, coeffs))
+
+
+def jerk_coeffs(problems: SegmentProblem, coeffs: jax.Array) -> jax.Array:
+    """Jerk Bernstein coefficients (degree n - 1): the derivative of Eq. 44 divided by T.
+
+    Args:
+      problems: SegmentProblem with batch shape (*batch,).
+      coeffs: (*batch, n + 1) acceleration coefficients.
+
+    Returns:
+      (*batch, n) coefficients of jerk(t) in tau = t / T.
+    """
+    n = coeffs.shape[-1] - 1
+    t = jnp.asarray(problems.duration, coeffs.dtype)[..., None]
+    return _matvec(derivative_matrix(n), coeffs) / t
+
+
+def bernstein_basis(n: int, tau: jax.Array) -> jax.Array:
+    """Degree-n Bernstein basis at tau: (*tau.shape, n + 1)."""
+    lift = (1,) * tau.ndim + (n + 1,)
+    k = np.arange(n + 1).reshape(lift)
+    tau = tau[..., None]
+    return _const(_binomials(n).reshape(lift), tau.dtype) * tau**k * (1 - tau) ** (n - k)
+
+
+def bernstein_eval(c: jax.Array, tau: jax.Array) -> jax.Array:
+    """Evaluate Bernstein polynomials with coefficients c (*batch, m + 1) at tau (*batch, num)."""
+    return jnp.sum(bernstein_basis(c.shape[-1] - 1, tau) * c[..., None, :], axis=-1)
+
+
+def evaluate(problems: SegmentProblem, coeffs: jax.Array, t: jax.Array):
+    """Position, velocity, acceleration and jerk of planned segments at times t (Eq. 42-44).
+
+    Args:
+      problems: SegmentProblem with batch shape (*batch,).
+      coeffs: (*batch, n + 1) acceleration coefficients in the public convention.
+      t: times in seconds from each segment's start, (*batch, num_times) or (num_times,)
+        (broadcast against the batch). Meant for 0 <= t <= duration; outside, the polynomials
+        are extrapolated.
+
+    Returns:
+      (position, velocity, acceleration, jerk), each (*batch, num_times).
+
+    >>> import jax.numpy as jnp
+    >>> from jaxqpso import SegmentProblem
+    >>> prob = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 10.0, 10.0, 100.0)
+    >>> p, v, a, j = evaluate(prob, quintic_coeffs(prob), jnp.array([0.0, 0.5, 1.0]))
+    >>> [round(float(x), 6) for x in p]
+    [0.0, 0.5, 1.0]
+    """
+    coeffs = jnp.asarray(coeffs)
+    dtype = coeffs.dtype
+    batch = coeffs.shape[:-1]
+    t = jnp.asarray(t, dtype)
+    t = jnp.broadcast_to(t, batch + t.shape[-1:])
+    duration = jnp.broadcast_to(jnp.asarray(problems.duration, dtype), batch)
+    tau = t / duration[..., None]
+    problems = SegmentProblem(*(jnp.broadcast_to(jnp.asarray(f, dtype), batch) for f in problems))
+    return (
+        bernstein_eval(position_coeffs(problems, coeffs), tau),
+        bernstein_eval(velocity_coeffs(problems, coeffs), tau),
+        bernstein_eval(coeffs, tau),
+        bernstein_eval(jerk_coeffs(problems, coeffs), tau),
+    )
+
+
+def boundary_rhs(problems: SegmentProblem, n: int, dtype) -> jax.Array:
+    """(*batch, 4) right-hand sides of the boundary conditions (module docstring)."""
+    f = [jnp.asarray(x, dtype) for x in problems]
+    p0, v0, a0, p1, v1, a1, t = f[:7]
+    return jnp.stack(
+        [
+            a0,
+            a1,
+            (n + 1) * (v1 - v0) / t,
+            (n + 1) * (n + 2) * (p1 - p0 - v0 * t) / t**2,
+        ],
+        axis=-1,
+    )
+
+
+def particular_coeffs(problems: SegmentProblem, degree: int, dtype=None) -> jax.Array:
+    """The minimum-norm coefficients that meet the four boundary conditions: (*batch, n + 1).
+
+    For degree 3 the solution is unique: the classic quintic position polynomial.
+    """
+    if dtype is None:
+        dtype = float_dtype(problems)
+    pinv, _ = affine_parametrisation(degree)
+    return _matvec(pinv, boundary_rhs(problems, degree, dtype))
+
+
+def quintic_coeffs(problems: SegmentProblem, dtype=None) -> jax.Array:
+    """Degree-3 acceleration (quintic position), the unique polynomial meeting the boundary states.
+
+    Args:
+      problems: SegmentProblem with batch shape (*batch,).
+
+    Returns:
+      (*batch, 4) acceleration coefficients.
+    """
+    return particular_coeffs(problems, 3, dtype)
+
+
+def max_abs(c: jax.Array, num_grid: int = 129, newton_steps: int = 4) -> jax.Array:
+    """Continuous-time max over tau in [0, 1] of |sum_k c_k b_k^m(tau)|: (*batch,).
+
+    A uniform grid of `num_grid` points brackets the largest extremum, which Newton's method on
+    the derivative then locates to rounding error, kept inside the bracketing grid cell. The
+    endpoints are grid points, so extrema at the boundary are exact too. For degree m, extrema
+    are at least ~1 / m**2 apart, so 129 points separate them for the degrees used here (m <= 16).
+    """
+    m = c.shape[-1] - 1
+    dtype = c.dtype
+    grid = jnp.linspace(0.0, 1.0, num_grid, dtype=dtype)
+    values = _matvec(_grid_basis(m, num_grid), c)
+    i = jnp.argmax(jnp.abs(values), axis=-1)
+    best = jnp.take_along_axis(jnp.abs(values), i[..., None], axis=-1)[..., 0]
+    if m < 2:
+        return best
+    h = 1.0 / (num_grid - 1)
+    tau0 = jnp.take(grid, i)
+    lo = jnp.maximum(tau0 - h, 0.0)
+    hi = jnp.minimum(tau0 + h, 1.0)
+    d1 = _matvec(derivative_matrix(m), c)
+    d2 = _matvec(derivative_matrix(m - 1), d1)
+
+    def newton(tau, _):
+        g = bernstein_eval(d1, tau[..., None])[..., 0]
+        gg = bernstein_eval(d2, tau[..., None])[..., 0]
+        safe = jnp.where(gg == 0, jnp.ones_like(gg), gg)
+        step = jnp.where(gg == 0, jnp.zeros_like(g), g / safe)
+        return jnp.clip(tau - step, lo, hi), None
+
+    tau, _ = jax.lax.scan(newton, tau0, None, length=newton_steps)
+    polished = jnp.abs(bernstein_eval(c, tau[..., None])[..., 0])
+    return jnp.maximum(best, polished)

@@ -1,0 +1,127 @@
+"""The closed-form Bernstein model against numerical integration, finite differences and dense grids."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import cumulative_simpson
+
+from jaxqpso import SegmentProblem, evaluate
+from jaxqpso import _bernstein as bz
+
+
+def _random_problem(rng, size):
+    return SegmentProblem(
+        p0=rng.normal(0, 5, size),
+        v0=rng.normal(0, 2, size),
+        a0=rng.normal(0, 3, size),
+        p1=rng.normal(0, 5, size),
+        v1=rng.normal(0, 2, size),
+        a1=rng.normal(0, 3, size),
+        duration=rng.uniform(0.5, 4.0, size),
+        vmax=np.full(size, 1e3),
+        amax=np.full(size, 1e3),
+        jmax=np.full(size, 1e3),
+    )
+
+
+@pytest.mark.parametrize("degree", [3, 5, 8])
+def test_closed_forms_match_integration_and_differentiation(x64, degree):
+    rng = np.random.default_rng(degree)
+    prob = _random_problem(rng, 4)
+    coeffs = jnp.asarray(rng.normal(0, 3, (4, degree + 1)))
+    t = np.linspace(0.0, 1.0, 4001)[None, :] * prob.duration[:, None]
+    p, v, a, j = (np.asarray(x) for x in evaluate(prob, coeffs, jnp.asarray(t)))
+    # v = v0 + int a, p = p0 + int v (Eq. 42-43), by Simpson's rule on a fine grid.
+    v_num = prob.v0[:, None] + cumulative_simpson(a, x=t, axis=-1, initial=0.0)
+    p_num = prob.p0[:, None] + cumulative_simpson(v, x=t, axis=-1, initial=0.0)
+    np.testing.assert_allclose(v, v_num, rtol=0, atol=1e-9 * np.abs(a).max())
+    np.testing.assert_allclose(p, p_num, rtol=0, atol=1e-9 * np.abs(v).max() * 4)
+    # jerk = da/dt by central differences at interior points.
+    h = 1e-5
+    tm = jnp.asarray(t[:, 1:-1])
+    _, _, a_plus, _ = evaluate(prob, coeffs, tm + h)
+    _, _, a_minus, _ = evaluate(prob, coeffs, tm - h)
+    j_num = (np.asarray(a_plus) - np.asarray(a_minus)) / (2 * h)
+    np.testing.assert_allclose(j[:, 1:-1], j_num, rtol=1e-6, atol=1e-6 * np.abs(j).max())
+
+
+@pytest.mark.parametrize("degree", [3, 4, 7, 10])
+def test_particular_solution_meets_boundary_conditions_float64(x64, degree):
+    rng = np.random.default_rng(10 + degree)
+    prob = _random_problem(rng, 50)
+    coeffs = bz.particular_coeffs(prob, degree)
+    _, null = bz.affine_parametrisation(degree)
+    # Any point of the affine set must meet them too.
+    coeffs = coeffs + jnp.asarray(rng.normal(0, 3, (50, degree - 3))) @ jnp.asarray(null).T
+    end = jnp.stack([jnp.zeros(50), jnp.asarray(prob.duration)], axis=-1)
+    p, v, a, _ = (np.asarray(x) for x in evaluate(prob, coeffs, end))
+    scale = 1 + np.abs(np.stack([prob.p0, prob.p1, prob.v0, prob.v1, prob.a0, prob.a1])).max(0)
+    for got, want in [(p[:, 0], prob.p0), (p[:, 1], prob.p1), (v[:, 0], prob.v0),
+                      (v[:, 1], prob.v1), (a[:, 0], prob.a0), (a[:, 1], prob.a1)]:
+        assert np.all(np.abs(got - want) <= 1e-9 * scale)
+
+
+def test_particular_solution_meets_boundary_conditions_float32():
+    rng = np.random.default_rng(3)
+    prob = SegmentProblem(*(np.asarray(f, np.float32) for f in _random_problem(rng, 50)))
+    coeffs = bz.particular_coeffs(prob, 7)
+    assert coeffs.dtype == jnp.float32
+    end = jnp.stack([jnp.zeros(50), jnp.asarray(prob.duration)], axis=-1)
+    p, v, a, _ = (np.asarray(x, np.float64) for x in evaluate(prob, coeffs, end))
+    scale = 1 + np.abs(np.stack([prob.p0, prob.p1, prob.v0, prob.v1, prob.a0, prob.a1])).max(0)
+    assert np.all(np.abs(p[:, 1] - prob.p1) <= 1e-4 * scale)
+    assert np.all(np.abs(v[:, 1] - prob.v1) <= 1e-4 * scale)
+    assert np.all(np.abs(a[:, 1] - prob.a1) <= 1e-4 * scale)
+
+
+def test_quintic_is_the_classic_polynomial(x64):
+    # Rest-to-rest quintic: p = p0 + D (10 s^3 - 15 s^4 + 6 s^5), a = D/T^2 (60 s - 180 s^2 + 120 s^3).
+    prob = SegmentProblem(1.0, 0.0, 0.0, 3.0, 0.0, 0.0, 2.0, 10.0, 10.0, 10.0)
+    s = np.linspace(0, 1, 11)
+    p, _, a, _ = evaluate(prob, bz.quintic_coeffs(prob), jnp.asarray(2.0 * s))
+    np.testing.assert_allclose(p, 1 + 2 * (10 * s**3 - 15 * s**4 + 6 * s**5), atol=1e-12)
+    np.testing.assert_allclose(a, 2 / 4 * (60 * s - 180 * s**2 + 120 * s**3), atol=1e-12)
+
+
+@pytest.mark.parametrize("degree,pieces", [(5, 1), (7, 4), (9, 8)])
+def test_subdivided_hull_contains_the_polynomial(x64, degree, pieces):
+    rng = np.random.default_rng(degree * pieces)
+    c = rng.normal(size=(200, degree + 1))
+    hull = c @ bz.subdivision_matrix(degree, pieces).T
+    tau = np.linspace(0, 1, 2001)
+    values = np.asarray(bz.bernstein_eval(jnp.asarray(c), jnp.asarray(np.broadcast_to(tau, (200, 2001)))))
+    for i in range(pieces):
+        block = hull[:, i * (degree + 1) : (i + 1) * (degree + 1)]
+        inside = (tau >= i / pieces) & (tau <= (i + 1) / pieces)
+        assert np.all(values[:, inside].max(-1) <= block.max(-1) + 1e-12)
+        assert np.all(values[:, inside].min(-1) >= block.min(-1) - 1e-12)
+        # The end coefficients of each piece are the polynomial's values there (interpolation).
+        np.testing.assert_allclose(block[:, 0], values[:, inside][:, 0], atol=1e-12)
+
+
+def test_gram_matrix_integrates_products(x64):
+    n = 6
+    tau = np.linspace(0, 1, 20001)
+    basis = np.asarray(bz.bernstein_basis(n, jnp.asarray(tau)))
+    numeric = np.trapezoid(basis[:, :, None] * basis[:, None, :], tau, axis=0)
+    np.testing.assert_allclose(bz.gram_matrix(n), numeric, atol=1e-8)
+
+
+def test_max_abs_is_the_continuous_maximum(x64):
+    rng = np.random.default_rng(7)
+    c = jnp.asarray(rng.normal(size=(300, 8)))
+    tau = np.linspace(0, 1, 100001)
+    dense = np.abs(np.asarray(c) @ np.asarray(bz.bernstein_basis(7, jnp.asarray(tau))).T).max(-1)
+    got = np.asarray(bz.max_abs(c))
+    # Never below a dense sample, and no more than rounding above the dense maximum.
+    assert np.all(got >= dense - 1e-12)
+    assert np.all(got - dense <= 1e-8 * dense)
+
+
+def test_evaluate_is_jittable_and_broadcasts_times():
+    prob = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, jnp.array([1.0, 2.0]), 10.0, 10.0, 100.0)
+    coeffs = bz.quintic_coeffs(prob.broadcast())
+    out = jax.jit(evaluate)(prob, coeffs, jnp.linspace(0, 1, 5))
+    assert all(x.shape == (2, 5) for x in out)
+    assert out[0].dtype == jnp.float32
