@@ -12,6 +12,7 @@ of objects with those keys or one object of column lists.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -404,23 +405,116 @@ def read_segments(path: str | os.PathLike) -> tuple[SegmentProblem, list]:
 
 
 def _py(x: Any) -> Any:
-    """A NumPy scalar as the shortest Python value that reads back to the same number."""
+    """An id as a JSON-ready Python value."""
     if isinstance(x, np.bool_ | bool):
         return bool(x)
     if isinstance(x, np.integer):
         return int(x)
     if isinstance(x, np.floating):
-        # str() of a float32 is its shortest round-trip form; float(str()) keeps that short.
-        return float(str(x)) if np.isfinite(x) else None
+        return float(str(x))
     return x
 
 
-def _csv_cell(x: Any) -> str:
-    if isinstance(x, np.bool_ | bool):
-        return "true" if x else "false"
-    if isinstance(x, np.floating):
-        return str(x)  # nan and inf are written as such and read back by float()
-    return str(x)
+def _text(a: np.ndarray) -> np.ndarray:
+    """Array values as text: floats in their shortest round-trip form, booleans true/false."""
+    if a.dtype == np.bool_:
+        return np.where(a, "true", "false")
+    # NumPy's str of a float is the shortest string that reads back to the same value in its
+    # own dtype (0.1 for float32 0.1, not 0.10000000149011612); nan, inf and -inf as such.
+    return a.astype(str)
+
+
+class PlanWriter:
+    """Writes plans to a .json or .csv file chunk by chunk (see `write_plans` for the layout).
+
+    The records go to `<path>.partial` and the file is renamed to `path` by `close()`, so a run
+    that stops half-way leaves no truncated output. Use as a context manager: on an exception
+    the partial file is removed.
+
+    Args:
+      path: output file, .json or .csv (the parent folder must exist).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = os.fspath(path)
+        self.kind = _kind(path)
+        self.partial = self.path + ".partial"
+        self.handle = _open(self.partial, "w")
+        self.columns: list[tuple[str, int]] | None = None
+        self.count = 0
+        if self.kind == "json":
+            self.handle.write("[")
+
+    def write(self, ids: Sequence[Any], plan_fields: Mapping[str, Any]) -> None:
+        """Appends len(ids) records; every field has leading dimension len(ids)."""
+        n = len(ids)
+        arrays = {}
+        for name, value in plan_fields.items():
+            a = np.asarray(value)
+            if a.ndim not in (1, 2) or a.shape[0] != n:
+                raise ValueError(
+                    f"plan field {name!r} must have shape ({n},) or ({n}, m), got {a.shape}"
+                )
+            arrays[name] = a
+        columns = [(k, a.shape[1] if a.ndim == 2 else 0) for k, a in arrays.items()]
+        if self.columns is None:
+            self.columns = columns
+            if self.kind == "csv":
+                header = [ID_COLUMN]
+                for name, m in columns:
+                    header += [f"{name}_{k}" for k in range(m)] if m else [name]
+                self.handle.write(",".join(header) + "\n")
+        elif columns != self.columns:
+            raise ValueError(f"plan fields changed between chunks: {columns} != {self.columns}")
+        texts = {k: _text(a).tolist() for k, a in arrays.items()}
+        lines = []
+        if self.kind == "csv":
+            buffer = io.StringIO()
+            writer = csv.writer(buffer, lineterminator="\n")
+            for i in range(n):
+                row = [str(_py(ids[i]))]
+                for (_, m), values in zip(columns, texts.values(), strict=True):
+                    row += values[i] if m else [values[i]]
+                writer.writerow(row)
+            self.handle.write(buffer.getvalue())
+        else:
+
+            def number(t: str) -> str:
+                # JSON has no NaN or inf.
+                return "null" if t in ("nan", "inf", "-inf") else t
+
+            for i in range(n):
+                parts = [f"{json.dumps(ID_COLUMN)}: {json.dumps(_py(ids[i]))}"]
+                for (name, m), values in zip(columns, texts.values(), strict=True):
+                    v = values[i]
+                    v = "[" + ", ".join(map(number, v)) + "]" if m else number(v)
+                    parts.append(f"{json.dumps(name)}: {v}")
+                lines.append("{" + ", ".join(parts) + "}")
+            if lines:
+                self.handle.write(("\n " if self.count == 0 else ",\n ") + ",\n ".join(lines))
+        self.count += n
+
+    def close(self) -> None:
+        """Finishes the file and moves it to `path`."""
+        if self.kind == "json":
+            self.handle.write("\n]\n" if self.count else "]\n")
+        self.handle.close()
+        os.replace(self.partial, self.path)
+
+    def abort(self) -> None:
+        """Closes and removes the partial file."""
+        self.handle.close()
+        if os.path.exists(self.partial):
+            os.remove(self.partial)
+
+    def __enter__(self) -> PlanWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def write_plans(
@@ -431,8 +525,9 @@ def write_plans(
     Arrays of shape (N,) become one value per record; arrays of shape (N, m) (for example the
     Bernstein coefficients `coeffs`, (N, degree+1)) become a list in JSON and the columns
     `coeffs_0`..`coeffs_{m-1}` in CSV. Booleans are `true`/`false`. Floats are written in their
-    shortest form that reads back to the same value; in JSON a non-finite value is `null`
-    (JSON has no NaN or inf), in CSV it is `nan`, `inf` or `-inf`.
+    shortest form that reads back to the same value of their dtype; in JSON a non-finite value
+    is `null` (JSON has no NaN or inf), in CSV it is `nan`, `inf` or `-inf`. JSON files are a
+    list of objects, one per line.
 
     Args:
       path: output file, .json or .csv (the parent folder must exist).
@@ -440,39 +535,8 @@ def write_plans(
       plan_fields: name -> array with leading dimension N, for example `coeffs`,
         `peak_acceleration`, `feasible`, `max_violation`.
     """
-    kind = _kind(path)
-    n = len(ids)
-    arrays = {}
-    for name, value in plan_fields.items():
-        a = np.asarray(value)
-        if a.ndim not in (1, 2) or a.shape[0] != n:
-            raise ValueError(
-                f"plan field {name!r} must have shape ({n},) or ({n}, m), got {a.shape}"
-            )
-        arrays[name] = a
-    ids = [_py(i) for i in ids]
-    if kind == "json":
-        records = []
-        for i in range(n):
-            record: dict[str, Any] = {ID_COLUMN: ids[i]}
-            for name, a in arrays.items():
-                record[name] = [_py(x) for x in a[i]] if a.ndim == 2 else _py(a[i])
-            records.append(record)
-        with _open(path, "w") as handle:
-            json.dump(records, handle, indent=1, allow_nan=False)
-            handle.write("\n")
-        return
-    header = [ID_COLUMN]
-    for name, a in arrays.items():
-        header += [f"{name}_{k}" for k in range(a.shape[1])] if a.ndim == 2 else [name]
-    with _open(path, "w") as handle:
-        writer = csv.writer(handle, lineterminator="\n")
-        writer.writerow(header)
-        for i in range(n):
-            row = [str(ids[i])]
-            for a in arrays.values():
-                row += [_csv_cell(x) for x in a[i]] if a.ndim == 2 else [_csv_cell(a[i])]
-            writer.writerow(row)
+    with PlanWriter(path) as writer:
+        writer.write(ids, plan_fields)
 
 
 _INDEXED = re.compile(r"^(.*)_(\d+)$")
@@ -650,8 +714,5 @@ def write_samples(
     with _open(path, "w") as handle:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(["t"] + [p + n for p in blocks for n in names])
-        for s in range(t.shape[0]):
-            row = [_csv_cell(t[s])]
-            for a in blocks.values():
-                row += [_csv_cell(x) for x in a[s]]
-            writer.writerow(row)
+        table = np.concatenate([_text(t)[:, None]] + [_text(a) for a in blocks.values()], axis=1)
+        writer.writerows(table.tolist())

@@ -8,6 +8,7 @@ import pytest
 
 from jaxqpso._io import (
     InputFileError,
+    PlanWriter,
     iter_segment_chunks,
     read_path,
     read_plans,
@@ -280,6 +281,29 @@ def test_json_plans_layout_and_non_finite_values(tmp_path):
     assert json.loads(text) == [{"id": 7, "coeffs": [1.5, 0.1], "max_violation": None}]
     _, read = read_plans(path)
     assert np.isnan(read["max_violation"][0])
+
+
+@pytest.mark.parametrize("suffix", ["json", "csv"])
+def test_plan_writer_in_chunks_writes_the_same_bytes(tmp_path, suffix):
+    fields = plan_fields(7, np.float32)
+    ids = list(range(7))
+    write_plans(tmp_path / f"whole.{suffix}", ids, fields)
+    with PlanWriter(tmp_path / f"chunked.{suffix}") as writer:
+        for start in (0, 3, 6):
+            writer.write(
+                ids[start : start + 3], {k: v[start : start + 3] for k, v in fields.items()}
+            )
+    assert (tmp_path / f"chunked.{suffix}").read_bytes() == (
+        tmp_path / f"whole.{suffix}"
+    ).read_bytes()
+
+
+def test_plan_writer_leaves_no_file_on_error(tmp_path):
+    path = tmp_path / "plans.json"
+    with pytest.raises(RuntimeError), PlanWriter(path) as writer:
+        writer.write([0], {"x": [1.0]})
+        raise RuntimeError("stopped")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_write_plans_rejects_mismatched_lengths(tmp_path):
