@@ -385,7 +385,13 @@ def _solve_model(n, z, g_acc, g_vel, g_jerk, linprog):
     cost[-1] = 1.0
     bounds = [(None, None)] * m + [(0.0, z.alim)]
     res = linprog(
-        cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=rhs, bounds=bounds, method="highs",
+        cost,
+        A_ub=a_ub,
+        b_ub=b_ub,
+        A_eq=a_eq,
+        b_eq=rhs,
+        bounds=bounds,
+        method="highs",
         options=_HIGHS_OPTIONS,
     )
     if res.status == 0:
@@ -414,7 +420,13 @@ def _solve_model(n, z, g_acc, g_vel, g_jerk, linprog):
     )
     bounds = [(None, None)] * m + [(0.0, None)]
     res = linprog(
-        cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=rhs, bounds=bounds, method="highs",
+        cost,
+        A_ub=a_ub,
+        b_ub=b_ub,
+        A_eq=a_eq,
+        b_eq=rhs,
+        bounds=bounds,
+        method="highs",
         options=_HIGHS_OPTIONS,
     )
     if res.status != 0:
@@ -504,7 +516,7 @@ def sampled_lp(problem: Any, degree: int, num_samples: int = 1001) -> LPSolution
 
 
 def continuous_optimum(
-    problem: Any, num_intervals: int = 2000, *, velocity_margin: bool = False
+    problem: Any, num_intervals: int = 1000, *, velocity_margin: bool = False
 ) -> ContinuousSolution:
     """Continuous-time reference: min max|a| over piecewise-constant jerk on a uniform grid.
 
@@ -579,9 +591,12 @@ def continuous_optimum(
     a_ub = sparse.csr_array(
         (
             np.concatenate([ones, -ones, -ones, -ones]),
-            (np.concatenate([i, i + nn + 1, i, i + nn + 1]),
-             np.concatenate([aa + i, aa + i, np.full(nn + 1, nvar - 1),
-                             np.full(nn + 1, nvar - 1)])),
+            (
+                np.concatenate([i, i + nn + 1, i, i + nn + 1]),
+                np.concatenate(
+                    [aa + i, aa + i, np.full(nn + 1, nvar - 1), np.full(nn + 1, nvar - 1)]
+                ),
+            ),
         ),
         shape=(2 * nn + 2, nvar),
     )
@@ -589,42 +604,64 @@ def continuous_optimum(
     cost = np.zeros(nvar)
     cost[-1] = 1.0
     bounds = np.array(
-        [(-z.jlim, z.jlim)] * nn + [(-z.alim, z.alim)] * (nn + 1) + [(-vlim, vlim)] * (nn + 1)
-        + [(-np.inf, np.inf)] * (nn + 1) + [(0.0, z.alim)]
+        [(-z.jlim, z.jlim)] * nn
+        + [(-z.alim, z.alim)] * (nn + 1)
+        + [(-vlim, vlim)] * (nn + 1)
+        + [(-np.inf, np.inf)] * (nn + 1)
+        + [(0.0, z.alim)]
     )
     linprog = scipy.optimize.linprog
     res = None
     if vlim > 0.0:
-        res = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds,
-                      method="highs", options=_HIGHS_OPTIONS)
+        res = linprog(
+            cost,
+            A_ub=a_ub,
+            b_ub=b_ub,
+            A_eq=a_eq,
+            b_eq=b_eq,
+            bounds=bounds,
+            method="highs",
+            options=_HIGHS_OPTIONS,
+        )
         if res.status not in (0, 2):
             raise RuntimeError(f"HiGHS failed on the continuous LP: {res.message}")
     if res is not None and res.status == 0:
         status, r, x = "optimal", 0.0, res.x
     else:
         # Least violation: |j| <= jlim(1+r), |a| <= alim(1+r), |v| <= vlim(1+r), r >= 0.
-        lim = np.concatenate([np.full(nn, z.jlim), np.full(nn + 1, z.alim),
-                              np.full(nn + 1, vlim)])
+        lim = np.concatenate([np.full(nn, z.jlim), np.full(nn + 1, z.alim), np.full(nn + 1, vlim)])
         nb = len(lim)
         idx = np.arange(nb)
         a_ub = sparse.csr_array(
-            (np.concatenate([np.ones(nb), -lim, -np.ones(nb), -lim]),
-             (np.concatenate([idx, idx, idx + nb, idx + nb]),
-              np.concatenate([idx, np.full(nb, nvar - 1), idx, np.full(nb, nvar - 1)]))),
+            (
+                np.concatenate([np.ones(nb), -lim, -np.ones(nb), -lim]),
+                (
+                    np.concatenate([idx, idx, idx + nb, idx + nb]),
+                    np.concatenate([idx, np.full(nb, nvar - 1), idx, np.full(nb, nvar - 1)]),
+                ),
+            ),
             shape=(2 * nb, nvar),
         )
         b_ub = np.concatenate([lim, lim])
         bounds = [(None, None)] * (nvar - 1) + [(0.0, None)]
-        res = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds,
-                      method="highs", options=_HIGHS_OPTIONS)
+        res = linprog(
+            cost,
+            A_ub=a_ub,
+            b_ub=b_ub,
+            A_eq=a_eq,
+            b_eq=b_eq,
+            bounds=bounds,
+            method="highs",
+            options=_HIGHS_OPTIONS,
+        )
         if res.status != 0:
             raise RuntimeError(f"HiGHS failed on the least-violation LP: {res.message}")
         status, r, x = "infeasible", float(res.x[-1]), res.x
     t = pr["duration"]
-    jerk = x[ja:ja + nn]
-    acc = x[aa:aa + nn + 1]
-    vel = x[va:va + nn + 1]
-    pos = x[pa:pa + nn + 1]
+    jerk = x[ja : ja + nn]
+    acc = x[aa : aa + nn + 1]
+    vel = x[va : va + nn + 1]
+    pos = x[pa : pa + nn + 1]
     return ContinuousSolution(
         status=status,
         peak_acceleration=float(np.max(np.abs(acc))) * z.aref,
@@ -708,17 +745,30 @@ def dense_check(problem: Any, coeffs: np.ndarray, num_points: int = 10001) -> De
     vm = np.max(np.abs(v), axis=-1)
     jm = np.max(np.abs(j), axis=-1)
     viol = np.maximum.reduce(
-        [vm / fields["vmax"] - 1.0, peak / fields["amax"] - 1.0, jm / fields["jmax"] - 1.0,
-         np.zeros(batch)]
+        [
+            vm / fields["vmax"] - 1.0,
+            peak / fields["amax"] - 1.0,
+            jm / fields["jmax"] - 1.0,
+            np.zeros(batch),
+        ]
     )
     t = dur
     scale = np.maximum.reduce(
-        [np.abs(fields["p0"]), np.abs(fields["p1"]), np.abs(fields["v0"]) * t,
-         np.abs(fields["v1"]) * t, fields["amax"] * t**2]
+        [
+            np.abs(fields["p0"]),
+            np.abs(fields["p1"]),
+            np.abs(fields["v0"]) * t,
+            np.abs(fields["v1"]) * t,
+            fields["amax"] * t**2,
+        ]
     )
     err = np.maximum.reduce(
-        [np.abs(p[..., -1] - fields["p1"]), np.abs(v[..., -1] - fields["v1"]) * t,
-         np.abs(a[..., 0] - fields["a0"]) * t**2, np.abs(a[..., -1] - fields["a1"]) * t**2]
+        [
+            np.abs(p[..., -1] - fields["p1"]),
+            np.abs(v[..., -1] - fields["v1"]) * t,
+            np.abs(a[..., 0] - fields["a0"]) * t**2,
+            np.abs(a[..., -1] - fields["a1"]) * t**2,
+        ]
     )
     return DenseCheck(peak, vm, jm, viol, err / scale)
 
@@ -795,7 +845,7 @@ def ruckig_fixed_duration(
     Returns:
       `RuckigSolution`, samples of shape (num_samples,).
     """
-    pr = _scalar_problem(problem, need_duration=duration is not None)
+    pr = _scalar_problem(problem, need_duration=duration is None)
     if duration is None:
         duration = pr["duration"]
     duration = float(duration)
@@ -864,8 +914,11 @@ def random_problems(
     >>> sorted(ps)[:3], ps["duration"].shape, bool(((ps["duration"] / ps.t_opt) >= 1.2).all())
     (['a0', 'a1', 'amax'], (3,), True)
     """
-    for name, (lo, hi) in (("duration_factor", duration_factor), ("scales", scales),
-                           ("time_scales", time_scales)):
+    for name, (lo, hi) in (
+        ("duration_factor", duration_factor),
+        ("scales", scales),
+        ("time_scales", time_scales),
+    ):
         if not (0.0 < lo <= hi and math.isfinite(hi)):
             raise ValueError(f"{name}: need 0 < low <= high, got {(lo, hi)}")
     if duration_factor[0] < 1.0:
