@@ -1,0 +1,185 @@
+"""Improved QPSO (Section 2.3, Eq. 32-35): adaptive attractor, dispersion, re-draw, selection."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxqpso import _swarm_common as common
+from jaxqpso._swarm_common import SwarmState
+
+DISPERSIONS = ("invariant", "literal")
+
+
+def evolution_speed(pbest_fitness: jax.Array, pbest_violation: jax.Array) -> jax.Array:
+    """Rank form of the evolution speed ip_i of Eq. 32, shape (P,), in (0, 1].
+
+    ip_i = 1 - rank_i / P, where rank_i = 0 for the best personal best and P - 1 for the
+    worst under Deb's rules (ties broken by particle index). The paper's ratio
+    Fitness(G) / Fitness(P_i) is 1 for the best particle and falls towards 0 as P_i gets worse,
+    but only for positive fitness: it is undefined at Fitness(P_i) = 0, changes sign for
+    negative fitness and changes when a constant is added. The rank keeps its meaning (1 for
+    the best, small for the worst) and is invariant to any increasing transformation of the
+    objective, including shifts and scalings, and it orders infeasible points by violation.
+    """
+    num = pbest_fitness.shape[0]
+    order = common.deb_order(pbest_fitness, pbest_violation)
+    rank = jnp.zeros((num,), jnp.int32).at[order].set(jnp.arange(num, dtype=jnp.int32))
+    return (1 - rank.astype(pbest_fitness.dtype) / num).astype(pbest_fitness.dtype)
+
+
+def group_dispersion(positions: jax.Array, lower: jax.Array, upper: jax.Array) -> jax.Array:
+    """Group dispersion gs_j of Eq. 34 in our reading, shape (D,), in [0, 1].
+
+    gs_j = clip(1 - 4 mean_i |X_ij - Xbar_j| / (upper_j - lower_j), 0, 1): 0 while the swarm
+    fills the box (a uniform swarm has mean absolute deviation (upper - lower) / 4) and tending
+    to 1 as it contracts, as the text says of gs. Eq. 34 itself is unreadable in our copy; this
+    uses its symbols X_ij and Xbar_j and is invariant to translations and to scalings of the
+    box, one value per coordinate shared by all particles.
+    """
+    spread = jnp.mean(jnp.abs(positions - jnp.mean(positions, axis=0)), axis=0)
+    return jnp.clip(1 - 4 * spread / (upper - lower), 0, 1)
+
+
+def iqpso_update(
+    positions: jax.Array,
+    pbest_positions: jax.Array,
+    gbest_position: jax.Array,
+    alpha: jax.Array,
+    ip: jax.Array,
+    gs: jax.Array,
+    phi: jax.Array,
+    u: jax.Array,
+    sign_draw: jax.Array,
+    dispersion: str = "invariant",
+) -> jax.Array:
+    """The IQPSO position update with given random numbers (Eq. 33 and 35).
+
+    Attractor (Eq. 33): p_ij = G_j + phi_ij ip_i (P_ij - G_j).
+    Step (Eq. 35): X'_ij = p_ij + s alpha |c_ij - X_ij| ln(1/u_ij), s = +1 if sign_draw < 1/2
+    else -1, with the centre c
+      - "literal":   c_ij = C_j (1 - gs_j), the paper's form. As gs -> 1 it becomes 0, so the
+        step tends to alpha |X_ij| ln(1/u): its length is the distance from the origin, which
+        shrinks only if the optimum is at the origin.
+      - "invariant": c_ij = G_j + (C_j - G_j)(1 - gs_j), the same contraction of C by the
+        factor (1 - gs), but towards the global best G instead of towards the origin. It moves
+        from the mean best C (plain QPSO, gs = 0) to G (gs = 1), and every term is a difference
+        of positions, so the step does not depend on where the origin is.
+
+    Args:
+      positions, pbest_positions: X and P, shape (P, D). gbest_position: G, shape (D,).
+      alpha: shape (). ip: evolution speed, shape (P,). gs: group dispersion, shape (D,).
+      phi, u, sign_draw: uniforms in (0, 1), shape (P, D).
+      dispersion: "invariant" or "literal".
+
+    Returns:
+      The new positions, shape (P, D), not yet limited to the box.
+    """
+    mean_best = jnp.mean(pbest_positions, axis=0)  # Eq. 31
+    attractor = gbest_position + phi * ip[:, None] * (pbest_positions - gbest_position)  # Eq. 33
+    if dispersion == "literal":
+        centre = mean_best * (1 - gs)  # Eq. 35 as printed
+    elif dispersion == "invariant":
+        # Eq. 35 with the contraction of C taken towards G: translation invariant.
+        centre = gbest_position + (mean_best - gbest_position) * (1 - gs)
+    else:
+        raise ValueError(f"dispersion must be one of {DISPERSIONS}; got {dispersion!r}")
+    sign = jnp.where(sign_draw < 0.5, jnp.ones_like(u), -jnp.ones_like(u))
+    return attractor + sign * alpha * jnp.abs(centre - positions) * jnp.log(1 / u)  # Eq. 35
+
+
+def natural_selection(
+    positions: jax.Array, fitness: jax.Array, violation: jax.Array, num_replaced: int
+) -> jax.Array:
+    """Replace the `num_replaced` worst positions by copies of the best ones (Section 2.3).
+
+    Under Deb's rules on the current positions, the k-th worst particle moves to the position
+    of the k-th best, k = 1 .. num_replaced. Personal bests are kept, so each replaced particle
+    keeps its own memory and the mean best C keeps its spread.
+
+    Args:
+      positions: (P, D). fitness, violation: of those positions, (P,).
+      num_replaced: static count, 0 <= num_replaced <= P // 2.
+    """
+    if num_replaced == 0:
+        return positions
+    order = common.deb_order(fitness, violation)
+    best, worst = order[:num_replaced], order[::-1][:num_replaced]
+    return positions.at[worst].set(positions[best])
+
+
+def iqpso(
+    fun: Callable,
+    num_particles: int,
+    num_iters: int,
+    *,
+    alpha: Any = None,
+    dispersion: str = "invariant",
+    selection_fraction: float = 0.1,
+) -> tuple[Callable, Callable]:
+    """Improved QPSO (Section 2.3) as a pure `(init, step)` pair.
+
+    Each step: the evolution speed ip (rank form of Eq. 32, see `evolution_speed`) and the
+    group dispersion gs (Eq. 34, see `group_dispersion`) give the attractor of Eq. 33 and the
+    step of Eq. 35 (see `iqpso_update` for the "invariant" and "literal" centres);
+    coordinates that leave the box are re-drawn uniformly inside it; the swarm is evaluated,
+    personal and global bests follow Deb's rules, and then the worst
+    `round(selection_fraction * num_particles)` particles move onto copies of the best.
+
+    Args:
+      fun: `fun(x, args)` or `fun(x)`; x of shape (num_dims,) to a scalar objective or a tuple
+        `(objective, violation)` with violation >= 0. Minimised under Deb's rules.
+      num_particles: swarm size P (static).
+      num_iters: run length, used by the default schedule (static).
+      alpha: a float or an optax schedule of the iteration; None means
+        `optax.linear_schedule(1.0, 0.5, num_iters)`.
+      dispersion: "invariant" (default, translation invariant) or "literal" (Eq. 35 as printed,
+        biased towards the origin).
+      selection_fraction: fraction of the swarm replaced each step, in [0, 0.5]; default 0.1.
+
+    Returns:
+      `init(key, lower, upper, args=None, x0=None) -> SwarmState` and
+      `step(key, state, lower, upper, args=None) -> SwarmState`.
+
+    >>> import jax, jax.numpy as jnp
+    >>> init, step = iqpso(lambda x: jnp.sum((x - 0.3) ** 2), 16, 100)
+    >>> lo, hi = -jnp.ones(2), jnp.ones(2)
+    >>> state = init(jax.random.key(0), lo, hi)
+    >>> state, _ = jax.lax.scan(lambda s, k: (step(k, s, lo, hi), None), state,
+    ...                         jax.random.split(jax.random.key(1), 100))
+    >>> bool(state.gbest_fitness < 1e-8)
+    True
+    """
+    common.check_config(num_particles, num_iters)
+    if dispersion not in DISPERSIONS:
+        raise ValueError(f"dispersion must be one of {DISPERSIONS}; got {dispersion!r}")
+    if not 0 <= selection_fraction <= 0.5:
+        raise ValueError(f"selection_fraction must lie in [0, 0.5]; got {selection_fraction!r}")
+    num_replaced = int(round(selection_fraction * num_particles))
+    schedule = optax.linear_schedule(1.0, 0.5, num_iters) if alpha is None else alpha
+
+    def init(key, lower, upper, args=None, x0=None) -> SwarmState:
+        return SwarmState(**common.init_fields(key, fun, num_particles, lower, upper, args, x0))
+
+    def step(key, state: SwarmState, lower, upper, args: Any = None) -> SwarmState:
+        dtype = state.positions.dtype
+        lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
+        phi, u, s, r = common.uniforms(key, 4, state.positions.shape, dtype)
+        a = common.schedule_value(schedule, state.iteration, dtype)
+        ip = evolution_speed(state.pbest_fitness, state.pbest_violation)  # Eq. 32
+        gs = group_dispersion(state.positions, lower, upper)  # Eq. 34
+        x = iqpso_update(
+            state.positions, state.pbest_positions, state.gbest_position, a, ip, gs, phi, u, s,
+            dispersion,
+        )
+        x = common.redraw_out_of_bounds(x, lower, upper, r)
+        fitness, violation = common.evaluate(fun, x, args)
+        fields = common.update_bests(state, x, fitness, violation)
+        fields["positions"] = natural_selection(x, fitness, violation, num_replaced)
+        return SwarmState(**fields)
+
+    return init, step
