@@ -3,7 +3,13 @@
 The public API is what this module re-exports; everything else lives in private modules.
 """
 
+from jaxqpso._bernstein import evaluate, quintic_coeffs
+from jaxqpso._iqpso import iqpso
+from jaxqpso._minimize import OptimizeResult, minimize
 from jaxqpso._problem import SegmentProblem
+from jaxqpso._pso import PSOState, pso
+from jaxqpso._qpso import qpso
+from jaxqpso._segment import SegmentPlan, plan_segments
 from jaxqpso._spline import CubicSpline, cubic_spline, evaluate_spline
 from jaxqpso._stewart import (
     HelixMotion,
@@ -17,20 +23,33 @@ from jaxqpso._stewart import (
     stewart_limb_rates,
     stewart_platform,
 )
+from jaxqpso._swarm_common import SwarmState, deb_better
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CubicSpline",
     "HelixMotion",
+    "OptimizeResult",
+    "PSOState",
+    "SegmentPlan",
     "SegmentProblem",
     "StewartPlatform",
+    "SwarmState",
     "cubic_spline",
+    "deb_better",
+    "evaluate",
     "evaluate_spline",
     "helix_limb_motion",
     "helix_motion",
     "helix_pose",
+    "iqpso",
+    "minimize",
+    "plan_segments",
     "pose_error",
+    "pso",
+    "qpso",
+    "quintic_coeffs",
     "stewart_fk",
     "stewart_ik",
     "stewart_limb_rates",
