@@ -76,7 +76,8 @@ def affine_parametrisation(n: int) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-norm particular-solution map and orthonormal null-space basis of the boundary rows.
 
     Returns:
-      pinv: (n + 1, 4) so that coeffs_p = pinv @ rhs solves the boundary conditions with minimum norm.
+      pinv: (n + 1, 4) so that coeffs_p = pinv @ rhs meets the boundary conditions with minimum
+        norm.
       null: (n + 1, n - 3) orthonormal basis of the coefficients that leave all four boundary
         values unchanged. Every trajectory meeting the boundary conditions is
         coeffs_p + null @ z, so a search over z meets them by construction.

@@ -1,4 +1,4 @@
-"""The closed-form Bernstein model against numerical integration, finite differences and dense grids."""
+"""The closed-form Bernstein model against numerical integration, differences and dense grids."""
 
 import jax
 import jax.numpy as jnp
@@ -57,8 +57,14 @@ def test_particular_solution_meets_boundary_conditions_float64(x64, degree):
     end = jnp.stack([jnp.zeros(50), jnp.asarray(prob.duration)], axis=-1)
     p, v, a, _ = (np.asarray(x) for x in evaluate(prob, coeffs, end))
     scale = 1 + np.abs(np.stack([prob.p0, prob.p1, prob.v0, prob.v1, prob.a0, prob.a1])).max(0)
-    for got, want in [(p[:, 0], prob.p0), (p[:, 1], prob.p1), (v[:, 0], prob.v0),
-                      (v[:, 1], prob.v1), (a[:, 0], prob.a0), (a[:, 1], prob.a1)]:
+    for got, want in [
+        (p[:, 0], prob.p0),
+        (p[:, 1], prob.p1),
+        (v[:, 0], prob.v0),
+        (v[:, 1], prob.v1),
+        (a[:, 0], prob.a0),
+        (a[:, 1], prob.a1),
+    ]:
         assert np.all(np.abs(got - want) <= 1e-9 * scale)
 
 
@@ -76,7 +82,8 @@ def test_particular_solution_meets_boundary_conditions_float32():
 
 
 def test_quintic_is_the_classic_polynomial(x64):
-    # Rest-to-rest quintic: p = p0 + D (10 s^3 - 15 s^4 + 6 s^5), a = D/T^2 (60 s - 180 s^2 + 120 s^3).
+    # Rest-to-rest quintic: p = p0 + D (10 s^3 - 15 s^4 + 6 s^5),
+    # a = D / T^2 (60 s - 180 s^2 + 120 s^3).
     prob = SegmentProblem(1.0, 0.0, 0.0, 3.0, 0.0, 0.0, 2.0, 10.0, 10.0, 10.0)
     s = np.linspace(0, 1, 11)
     p, _, a, _ = evaluate(prob, bz.quintic_coeffs(prob), jnp.asarray(2.0 * s))
@@ -90,7 +97,9 @@ def test_subdivided_hull_contains_the_polynomial(x64, degree, pieces):
     c = rng.normal(size=(200, degree + 1))
     hull = c @ bz.subdivision_matrix(degree, pieces).T
     tau = np.linspace(0, 1, 2001)
-    values = np.asarray(bz.bernstein_eval(jnp.asarray(c), jnp.asarray(np.broadcast_to(tau, (200, 2001)))))
+    values = np.asarray(
+        bz.bernstein_eval(jnp.asarray(c), jnp.asarray(np.broadcast_to(tau, (200, 2001))))
+    )
     for i in range(pieces):
         block = hull[:, i * (degree + 1) : (i + 1) * (degree + 1)]
         inside = (tau >= i / pieces) & (tau <= (i + 1) / pieces)

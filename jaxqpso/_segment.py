@@ -1,0 +1,390 @@
+"""Batched segment planning: the Bernstein model of Section 3 solved by a swarm (paper, Section 4).
+
+Each segment is normalised before the search, so that one compiled programme serves scales from
+1e-3 to 1e3 units:
+
+* time by the duration T (tau = t / T);
+* acceleration by a per-segment scale U: the certified peak of the minimum-norm trajectory when
+  that trajectory is feasible (any better trajectory has a smaller peak), else amax.
+
+In normalised units the coefficients are b = coeffs / U = b_p + N z (see
+`_bernstein.affine_parametrisation`): b_p meets the four boundary conditions, N spans the
+coefficients that leave them unchanged, and the swarm searches z in R^(n - 3). The boundary
+conditions therefore hold by construction, never by penalty.
+
+Limits and the peak objective are measured on the Bernstein coefficients of `subdivisions` equal
+sub-intervals (convex-hull property): every limit that holds on those coefficients holds for every
+t in [0, T], which is what `feasible=True` certifies. All those coefficients are one fixed linear
+map of z per degree, h = h0 + M z, so a fitness evaluation is a small matrix-vector product.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxqpso import _bernstein as bz
+from jaxqpso._problem import SegmentProblem
+from jaxqpso._refine import Refinement, refine_peak
+from jaxqpso._swarm_common import deb_better
+
+OBJECTIVES = ("peak_acceleration", "peak_jerk", "acceleration_squared", "jerk_squared")
+
+
+class SegmentPlan(NamedTuple):
+    """Planned segments; every field has the problems' batch shape (*batch,) leading.
+
+    Attributes:
+      coeffs: (*batch, degree + 1) acceleration Bernstein coefficients (public convention,
+        `jaxqpso.evaluate`).
+      peak_acceleration: (*batch,) max over t in [0, T] of |a(t)|, in continuous time (grid
+        bracketing plus Newton polish; relative error below 1e-6 in float64).
+      peak_bound: (*batch,) the certified upper bound on |a(t)| from the subdivided control
+        polygon, the quantity the swarm minimises for the default objective.
+      max_violation: (*batch,) the largest relative limit violation max(|v|/vmax, |a|/amax,
+        |jerk|/jmax) - 1 on the subdivided control polygons, clipped at 0. It is an upper bound on
+        the continuous-time violation.
+      feasible: (*batch,) bool, `max_violation == 0`: every limit holds for every t in [0, T].
+      objective: (*batch,) the minimised objective in physical units (for the peak objectives,
+        the certified bound, without the tie-break term).
+      history: (*batch, num_iters) best-so-far fitness, in the objective's physical units.
+      history_violation: (*batch, num_iters) best-so-far relative violation.
+    """
+
+    coeffs: jax.Array
+    peak_acceleration: jax.Array
+    peak_bound: jax.Array
+    max_violation: jax.Array
+    feasible: jax.Array
+    objective: jax.Array
+    history: jax.Array
+    history_violation: jax.Array
+
+
+class _Model(NamedTuple):
+    """Per-segment data of the normalised model (all leading batch axis)."""
+
+    bp: jax.Array  # (B, n + 1) particular solution, normalised
+    h0: jax.Array  # (B, R) hull rows at z = 0
+    inv_limit: jax.Array  # (B, R) 1 / limit of each hull row, normalised
+    scale: jax.Array  # (B,) acceleration scale U
+    duration: jax.Array  # (B,)
+
+
+class _Layout(NamedTuple):
+    """Constant maps of one (degree, subdivisions) pair, in float64 NumPy."""
+
+    null: np.ndarray  # (n + 1, d)
+    rows: np.ndarray  # (R, n + 1) coefficients -> hull rows (velocity rows without the v0 offset)
+    velocity_offset: np.ndarray  # (R,) 1 on velocity rows
+    kind: np.ndarray  # (R,) 0 acceleration, 1 velocity, 2 jerk
+    z_radius: np.ndarray  # (d,) box half-width of z that contains every trajectory with peak <= 1
+
+
+@functools.cache
+def _layout(n: int, pieces: int) -> _Layout:
+    _, null = bz.affine_parametrisation(n)
+    acc = bz.subdivision_matrix(n, pieces)
+    vel = bz.subdivision_matrix(n + 1, pieces) @ bz.integral_matrix(n)
+    jerk = bz.subdivision_matrix(n - 1, pieces) @ bz.derivative_matrix(n)
+    rows = np.concatenate([acc, vel, jerk], axis=0)
+    kind = np.concatenate([np.zeros(len(acc)), np.ones(len(vel)), np.full(len(jerk), 2.0)])
+    # Any b whose subdivided acceleration coefficients are bounded by 1 has b = pinv(acc) h with
+    # |h| <= 1, so |z_i| = |null_i . b| <= || pinv(acc)^T null_i ||_1.
+    z_radius = np.abs(np.linalg.pinv(acc).T @ null).sum(axis=0)
+    return _Layout(null, rows, (kind == 1).astype(float), kind, z_radius)
+
+
+def _normalised_model(problems: SegmentProblem, n: int, pieces: int, dtype) -> _Model:
+    lay = _layout(n, pieces)
+    p = SegmentProblem(*(jnp.asarray(f, dtype) for f in problems))
+    t = p.duration
+    beta_p = bz.particular_coeffs(p, n, dtype)  # physical units
+    kind = jnp.asarray(lay.kind, dtype)[None, :]
+    # Hull rows of the particular solution in physical units: a, v, jerk.
+    rows_phys = bz._matvec(lay.rows, beta_p)
+    unit = jnp.where(kind == 1, t[:, None], jnp.where(kind == 2, 1.0 / t[:, None], 1.0))
+    offset = jnp.asarray(lay.velocity_offset, dtype)[None, :] * p.v0[:, None]
+    h_phys = rows_phys * unit + offset
+    limit = jnp.where(
+        kind == 0, p.amax[:, None], jnp.where(kind == 1, p.vmax[:, None], p.jmax[:, None])
+    )
+    viol_p = jnp.max(jnp.abs(h_phys) / limit, axis=-1)
+    peak_p = jnp.max(jnp.where(kind == 0, jnp.abs(h_phys), 0.0), axis=-1)
+    # The scale U: see the module docstring. The floor keeps a zero move (peak 0) well defined.
+    scale = jnp.where(viol_p <= 1.0, peak_p, p.amax)
+    scale = jnp.maximum(scale, p.amax * jnp.asarray(1e-6, dtype))
+    h0 = h_phys / (scale[:, None] * unit)
+    inv_limit = scale[:, None] * unit / limit
+    return _Model(beta_p / scale[:, None], h0, inv_limit, scale, t)
+
+
+def _objective_parts(objective, n: int, pieces: int):
+    """Fitness of one particle in normalised units and its factor to physical units."""
+    lay = _layout(n, pieces)
+    kind = lay.kind
+    gram_a = bz.gram_matrix(n)
+    deriv = bz.derivative_matrix(n)
+    gram_j = deriv.T @ bz.gram_matrix(n - 1) @ deriv
+
+    def quad(g, b):
+        return jnp.sum(b * bz._matvec(g, b), axis=-1)
+
+    def peak_of(h, which):
+        return jnp.max(jnp.where(jnp.asarray(kind == which), jnp.abs(h), 0.0), axis=-1)
+
+    if objective == "peak_acceleration":
+        return (
+            lambda b, h, m: peak_of(h, 0),
+            lambda m: m.scale,
+            lambda b: jnp.sqrt(quad(gram_a, b)),
+        )
+    if objective == "peak_jerk":
+        return (
+            lambda b, h, m: peak_of(h, 2),
+            lambda m: m.scale / m.duration,
+            lambda b: jnp.sqrt(quad(gram_j, b)),
+        )
+    if objective == "acceleration_squared":
+        return (lambda b, h, m: quad(gram_a, b), lambda m: m.scale**2 * m.duration, None)
+    if objective == "jerk_squared":
+        return (lambda b, h, m: quad(gram_j, b), lambda m: m.scale**2 / m.duration, None)
+    raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, got {objective!r}")
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "degree",
+        "objective",
+        "num_particles",
+        "num_iters",
+        "subdivisions",
+        "method",
+        "tie_break",
+        "refine",
+        "options",
+    ),
+)
+def _plan_flat(
+    problems: SegmentProblem,
+    key: jax.Array,
+    index_offset: jax.Array,
+    objective_data: Any,
+    *,
+    degree: int,
+    objective: str | Callable,
+    num_particles: int,
+    num_iters: int,
+    subdivisions: int,
+    method: str,
+    tie_break: float,
+    refine: Refinement | None,
+    options: tuple,
+) -> SegmentPlan:
+    from jaxqpso._minimize import minimize
+
+    n, pieces = degree, subdivisions
+    dtype = problems.duration.dtype
+    lay = _layout(n, pieces)
+    model = _normalised_model(problems, n, pieces, dtype)
+    d = n - 3
+    null_hull = lay.rows @ lay.null  # (R, d)
+
+    if callable(objective):
+        user = objective
+
+        def objective_fn(b, h, m, prob, data):
+            return user(b * m.scale, prob, data)
+
+        def to_physical(m):
+            return jnp.ones_like(m.scale)
+
+        secondary = None
+    else:
+        primary, to_physical, secondary = _objective_parts(objective, n, pieces)
+
+        def objective_fn(b, h, m, prob, data):
+            return primary(b, h, m)
+
+    def fitness(z, args):
+        m, prob, data = args
+        b = m.bp + bz._matvec(lay.null, z)
+        h = m.h0 + bz._matvec(null_hull, z)
+        f = objective_fn(b, h, m, prob, data)
+        if secondary is not None and tie_break > 0:
+            # Tie-break: among trajectories of (nearly) equal peak prefer the smallest RMS value.
+            # It moves the optimum of the peak by at most a factor (1 + tie_break).
+            f = f + tie_break * secondary(b)
+        violation = jnp.max(jnp.maximum(jnp.abs(h) * m.inv_limit - 1.0, 0.0), axis=-1)
+        return f, violation
+
+    radius = jnp.asarray(lay.z_radius, dtype)
+    batch = problems.duration.shape[0]
+    indices = index_offset + jnp.arange(batch, dtype=jnp.uint32)
+    keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, indices)
+    x0 = jnp.zeros((d,), dtype)
+
+    def solve(k, m, prob, data):
+        return minimize(
+            fitness,
+            -radius,
+            radius,
+            key=k,
+            method=method,
+            num_particles=num_particles,
+            num_iters=num_iters,
+            args=(m, prob, data),
+            x0=x0,
+            **dict(options),
+        )
+
+    res = jax.vmap(solve)(keys, model, problems, objective_data)
+    z = res.x
+    if refine is not None and objective in ("peak_acceleration", "peak_jerk"):
+        z = _refined(z, model, problems, objective_data, fitness, lay, objective, tie_break, refine)
+    b = model.bp + bz._matvec(lay.null, z)
+    coeffs = b * model.scale[:, None]
+    # The boundary accelerations are coefficients themselves: make them exact.
+    coeffs = coeffs.at[:, 0].set(problems.a0).at[:, -1].set(problems.a1)
+    h = model.h0 + bz._matvec(null_hull, z)
+    violation = jnp.max(jnp.maximum(jnp.abs(h) * model.inv_limit - 1.0, 0.0), axis=-1)
+    kind0 = jnp.asarray(lay.kind == 0)[None, :]
+    peak_bound = jnp.max(jnp.where(kind0, jnp.abs(h), 0.0), axis=-1) * model.scale
+    if callable(objective):
+        obj = jax.vmap(lambda z_, a_: fitness(z_, a_)[0])(z, (model, problems, objective_data))
+    else:
+        obj = objective_fn(b, h, model, problems, objective_data) * to_physical(model)
+    factor = to_physical(model)[:, None]
+    return SegmentPlan(
+        coeffs=coeffs,
+        peak_acceleration=bz.max_abs(coeffs),
+        peak_bound=peak_bound,
+        max_violation=violation,
+        feasible=violation <= 0,
+        objective=obj,
+        history=res.history * factor,
+        history_violation=res.history_violation,
+    )
+
+
+def _refined(z, model, problems, data, fitness, lay, objective, tie_break, settings):
+    """Barrier refinement of each swarm's best (`_refine`), kept where Deb's rules prefer it."""
+    dtype = z.dtype
+    null_hull = lay.rows @ lay.null
+    which = 0 if objective == "peak_acceleration" else 2
+    objective_rows = lay.kind == which
+    n = lay.null.shape[0] - 1
+    gram = bz.gram_matrix(n)
+    if objective == "peak_jerk":
+        deriv = bz.derivative_matrix(n)
+        gram = deriv.T @ bz.gram_matrix(n - 1) @ deriv
+    # Tie-break of the refinement: w * b'Gb with b = bp + N z, i.e. z'(N'GN)z + 2 (N'G bp).z.
+    quad = jnp.asarray(2.0 * tie_break * (lay.null.T @ gram @ lay.null), dtype)
+    lin = 2.0 * tie_break * bz._matvec(lay.null.T @ gram, model.bp)
+
+    def one(z0, h0, inv_limit, lin_i):
+        return refine_peak(z0, h0, null_hull, inv_limit, objective_rows, quad, lin_i, settings)
+
+    z_ref = jax.vmap(one)(z, model.h0, model.inv_limit, lin)
+    args = (model, problems, data)
+    f_s, v_s = jax.vmap(fitness)(z, args)
+    f_r, v_r = jax.vmap(fitness)(z_ref, args)
+    better = deb_better(f_r, v_r, f_s, v_s)
+    return jnp.where(better[:, None], z_ref, z)
+
+
+def plan_segments(
+    problems: SegmentProblem,
+    *,
+    key: jax.Array,
+    degree: int = 7,
+    objective: str | Callable = "peak_acceleration",
+    num_particles: int = 32,
+    num_iters: int = 150,
+    subdivisions: int = 4,
+    method: str = "iqpso",
+    tie_break: float = 1e-4,
+    refine: bool | Refinement = True,
+    index_offset: int = 0,
+    objective_data: Any = None,
+    check: bool = True,
+    **options,
+) -> SegmentPlan:
+    """Plan a batch of segments in one compiled call (paper, Eq. 36-44, solved by IQPSO).
+
+    Each segment takes a joint from {p0, v0, a0} to {p1, v1, a1} in `duration`, with the
+    acceleration a degree-`degree` Bernstein polynomial, minimising `objective` subject to
+    |v| <= vmax, |a| <= amax and |jerk| <= jmax for every t in [0, T]. Constraint handling follows
+    Deb's rules, so an infeasible segment returns the plan of smallest violation found.
+
+    Args:
+      problems: SegmentProblem with any batch shape (*batch,); scalars broadcast.
+      key: a PRNG key. Segment i (in C order over the batch) uses
+        `fold_in(key, index_offset + i)`, so a plan depends only on its problem, the key and its
+        index: the same in any batch size or chunking.
+      degree: Bernstein degree n >= 3 of the acceleration (n - 3 free coefficients; n = 3 is the
+        classic quintic). Default 7: see README for the accuracy/cost measurements behind it.
+      objective: "peak_acceleration" (the paper's Eq. 36, default), "peak_jerk",
+        "acceleration_squared" (integral of a^2 dt), "jerk_squared" (integral of jerk^2 dt), or a
+        JAX function `f(coeffs, problem, data) -> scalar` of one segment's (n + 1,) coefficients,
+        its scalar SegmentProblem and its slice of `objective_data`.
+      num_particles, num_iters: swarm size and iterations.
+      subdivisions: number of equal sub-intervals on which the convex-hull bounds are taken.
+      method: swarm method passed to `jaxqpso.minimize` ("iqpso", "qpso" or "pso").
+      tie_break: weight of the RMS acceleration (RMS jerk for "peak_jerk") added to the peak
+        objectives; many trajectories can share the optimal peak (the paper's Table 1 case),
+        and this picks the smoothest. 0 disables it.
+      refine: finish each swarm's best with a barrier (interior-point) solve of the linear
+        programme (`jaxqpso._refine`), kept only where Deb's rules prefer it; applies to the peak
+        objectives. True uses the default `Refinement()` settings, False disables it.
+      index_offset: index of the first segment, for chunked planning.
+      objective_data: optional pytree with leading axes (*batch,) passed to a callable objective.
+      check: validate concrete inputs first (`ValueError` naming field and index).
+      **options: passed to the swarm method (see `jaxqpso.iqpso`).
+
+    Returns:
+      SegmentPlan with batch shape (*batch,).
+
+    >>> import jax
+    >>> from jaxqpso import SegmentProblem, plan_segments
+    >>> table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 6.0, 800.0, 400.0, 200.0)
+    >>> plan = plan_segments(table1, key=jax.random.key(0))
+    >>> bool(plan.feasible), round(float(plan.peak_acceleration))
+    (True, 350)
+    """
+    if degree < 3:
+        raise ValueError(f"degree must be >= 3, got {degree}")
+    if subdivisions < 1:
+        raise ValueError(f"subdivisions must be >= 1, got {subdivisions}")
+    if check:
+        from jaxqpso._validate import check_segment_problem
+
+        problems = check_segment_problem(problems)
+    problems = SegmentProblem(*problems).broadcast()
+    batch = problems.batch_shape
+    flat = SegmentProblem(*(f.reshape(-1) for f in problems))
+    data = jax.tree_util.tree_map(
+        lambda x: jnp.reshape(x, (-1,) + jnp.shape(x)[len(batch) :]), objective_data
+    )
+    plan = _plan_flat(
+        flat,
+        key,
+        jnp.asarray(index_offset, jnp.uint32),
+        data,
+        degree=degree,
+        objective=objective,
+        num_particles=num_particles,
+        num_iters=num_iters,
+        subdivisions=subdivisions,
+        method=method,
+        tie_break=float(tie_break),
+        refine=(Refinement() if refine is True else (refine or None)),
+        options=tuple(sorted(options.items())),
+    )
+    return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), plan)
