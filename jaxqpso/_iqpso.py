@@ -15,34 +15,45 @@ from jaxqpso._swarm_common import SwarmState
 DISPERSIONS = ("invariant", "literal")
 
 
-def evolution_speed(pbest_fitness: jax.Array, pbest_violation: jax.Array) -> jax.Array:
-    """Rank form of the evolution speed ip_i of Eq. 32, shape (P,), in (0, 1].
+def evolution_speed(
+    pbest_fitness: jax.Array, pbest_violation: jax.Array, strength: float = 0.25
+) -> jax.Array:
+    """Evolution speed ip_i of Eq. 32 in a shift- and scale-invariant form, shape (P,).
 
-    ip_i = 1 - rank_i / P, where rank_i = 0 for the best personal best and P - 1 for the
-    worst under Deb's rules (ties broken by particle index). The paper's ratio
-    Fitness(G) / Fitness(P_i) is 1 for the best particle and falls towards 0 as P_i gets worse,
-    but only for positive fitness: it is undefined at Fitness(P_i) = 0, changes sign for
-    negative fitness and changes when a constant is added. The rank keeps its meaning (1 for
-    the best, small for the worst) and is invariant to any increasing transformation of the
-    objective, including shifts and scalings, and it orders infeasible points by violation.
+    ip_i = F(G) / F(P_i) as in Eq. 32, but with the surrogate fitness
+    F(P_i) = 1 + strength * rank_i / (P - 1), where rank_i = 0 for the best personal best and
+    P - 1 for the worst under Deb's rules (ties broken by particle index). So
+    ip_i = 1 / (1 + strength * rank_i / (P - 1)), in [1 / (1 + strength), 1].
+
+    The paper's Fitness(G) / Fitness(P_i) needs a positive fitness: it is undefined at 0,
+    changes sign for negative values and changes when a constant is added. The surrogate keeps
+    what the ratio means (1 for the best particle, smaller the worse P_i is) and is unchanged
+    by any increasing transformation of the objective; it also orders infeasible points by
+    violation. strength = 0 gives QPSO's attractor. The default 0.25 (ip in [0.8, 1]) is mild
+    on purpose: in our runs (bench/example1.py) a stronger pull to G, e.g. strength 1, made
+    shifted 30-D Rastrigin worse than plain QPSO.
     """
     num = pbest_fitness.shape[0]
+    dtype = pbest_fitness.dtype
     order = common.deb_order(pbest_fitness, pbest_violation)
     rank = jnp.zeros((num,), jnp.int32).at[order].set(jnp.arange(num, dtype=jnp.int32))
-    return (1 - rank.astype(pbest_fitness.dtype) / num).astype(pbest_fitness.dtype)
+    surrogate = 1 + jnp.asarray(strength, dtype) * rank.astype(dtype) / (num - 1)
+    return (1 / surrogate).astype(dtype)
 
 
 def group_dispersion(positions: jax.Array, lower: jax.Array, upper: jax.Array) -> jax.Array:
     """Group dispersion gs_j of Eq. 34 in our reading, shape (D,), in [0, 1].
 
-    gs_j = clip(1 - 4 mean_i |X_ij - Xbar_j| / (upper_j - lower_j), 0, 1): 0 while the swarm
-    fills the box (a uniform swarm has mean absolute deviation (upper - lower) / 4) and tending
-    to 1 as it contracts, as the text says of gs. Eq. 34 itself is unreadable in our copy; this
-    uses its symbols X_ij and Xbar_j and is invariant to translations and to scalings of the
-    box, one value per coordinate shared by all particles.
+    gs_j = clip(1 - 16 mean_i |X_ij - Xbar_j| / (upper_j - lower_j), 0, 1). A swarm spread
+    uniformly over the box has mean absolute deviation (upper - lower) / 4, so gs is 0 (plain
+    QPSO) until the swarm has contracted to about a quarter of the box width, and then rises
+    to 1 as it contracts further, as the text says of gs. Eq. 34 itself is unreadable in our
+    copy; this uses its symbols X_ij and Xbar_j, is invariant to translations and to scalings
+    of the box, and gives one value per coordinate shared by all particles. The gain 16
+    (rather than 4, where gs > 0 from the start) keeps the early search as wide as QPSO's.
     """
-    spread = jnp.mean(jnp.abs(positions - jnp.mean(positions, axis=0)), axis=0)
-    return jnp.clip(1 - 4 * spread / (upper - lower), 0, 1)
+    spread = jnp.mean(jnp.abs(positions - jnp.mean(positions, axis=0, keepdims=True)), axis=0)
+    return jnp.clip(1 - 16 * spread / (upper - lower), 0, 1)
 
 
 def iqpso_update(
@@ -80,12 +91,13 @@ def iqpso_update(
       The new positions, shape (P, D), not yet limited to the box.
     """
     mean_best = jnp.mean(pbest_positions, axis=0)  # Eq. 31
-    attractor = gbest_position + phi * ip[:, None] * (pbest_positions - gbest_position)  # Eq. 33
+    g = gbest_position[None, :]
+    attractor = g + phi * ip[:, None] * (pbest_positions - g)  # Eq. 33
     if dispersion == "literal":
-        centre = mean_best * (1 - gs)  # Eq. 35 as printed
+        centre = (mean_best * (1 - gs))[None, :]  # Eq. 35 as printed
     elif dispersion == "invariant":
         # Eq. 35 with the contraction of C taken towards G: translation invariant.
-        centre = gbest_position + (mean_best - gbest_position) * (1 - gs)
+        centre = (gbest_position + (mean_best - gbest_position) * (1 - gs))[None, :]
     else:
         raise ValueError(f"dispersion must be one of {DISPERSIONS}; got {dispersion!r}")
     sign = jnp.where(sign_draw < 0.5, jnp.ones_like(u), -jnp.ones_like(u))
@@ -120,6 +132,7 @@ def iqpso(
     alpha: Any = None,
     dispersion: str = "invariant",
     selection_fraction: float = 0.1,
+    ip_strength: float = 0.25,
 ) -> tuple[Callable, Callable]:
     """Improved QPSO (Section 2.3) as a pure `(init, step)` pair.
 
@@ -140,6 +153,7 @@ def iqpso(
       dispersion: "invariant" (default, translation invariant) or "literal" (Eq. 35 as printed,
         biased towards the origin).
       selection_fraction: fraction of the swarm replaced each step, in [0, 0.5]; default 0.1.
+      ip_strength: strength of the adaptive attractor, >= 0 (see `evolution_speed`).
 
     Returns:
       `init(key, lower, upper, args=None, x0=None) -> SwarmState` and
@@ -159,6 +173,8 @@ def iqpso(
         raise ValueError(f"dispersion must be one of {DISPERSIONS}; got {dispersion!r}")
     if not 0 <= selection_fraction <= 0.5:
         raise ValueError(f"selection_fraction must lie in [0, 0.5]; got {selection_fraction!r}")
+    if not ip_strength >= 0:
+        raise ValueError(f"ip_strength must be >= 0; got {ip_strength!r}")
     num_replaced = int(round(selection_fraction * num_particles))
     schedule = optax.linear_schedule(1.0, 0.5, num_iters) if alpha is None else alpha
 
@@ -170,7 +186,7 @@ def iqpso(
         lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
         phi, u, s, r = common.uniforms(key, 4, state.positions.shape, dtype)
         a = common.schedule_value(schedule, state.iteration, dtype)
-        ip = evolution_speed(state.pbest_fitness, state.pbest_violation)  # Eq. 32
+        ip = evolution_speed(state.pbest_fitness, state.pbest_violation, ip_strength)  # Eq. 32
         gs = group_dispersion(state.positions, lower, upper)  # Eq. 34
         x = iqpso_update(
             state.positions, state.pbest_positions, state.gbest_position, a, ip, gs, phi, u, s,

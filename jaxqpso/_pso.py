@@ -52,9 +52,9 @@ def pso_update(
     velocities = (
         w * velocities
         + c1 * r1 * (pbest_positions - positions)
-        + c2 * r2 * (gbest_position - positions)
+        + c2 * r2 * (gbest_position[None, :] - positions)
     )  # Eq. 8
-    velocities = jnp.clip(velocities, -vmax, vmax)
+    velocities = jnp.clip(velocities, -vmax[None, :], vmax[None, :])
     return positions + velocities, velocities  # Eq. 7
 
 
@@ -115,7 +115,7 @@ def pso(
             state.positions, state.velocities, state.pbest_positions, state.gbest_position,
             w, c1, c2, r[0], r[1], vmax,
         )
-        clipped = jnp.clip(x, lower, upper)
+        clipped = jnp.clip(x, lower[None, :], upper[None, :])
         v = jnp.where(clipped == x, v, jnp.zeros_like(v))
         fitness, violation = common.evaluate(fun, clipped, args)
         return PSOState(velocities=v, **common.update_bests(state, clipped, fitness, violation))

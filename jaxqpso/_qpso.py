@@ -37,10 +37,10 @@ def qpso_update(
       The new positions, shape (P, D), not yet limited to the box.
     """
     mean_best = jnp.mean(pbest_positions, axis=0)  # Eq. 31
-    attractor = phi * pbest_positions + (1 - phi) * gbest_position  # Eq. 10-11
+    attractor = phi * pbest_positions + (1 - phi) * gbest_position[None, :]  # Eq. 10-11
     sign = jnp.where(sign_draw < 0.5, jnp.ones_like(u), -jnp.ones_like(u))
     # Eq. 28 with L = 2 alpha |C - X| (Eq. 30).
-    return attractor + sign * alpha * jnp.abs(mean_best - positions) * jnp.log(1 / u)
+    return attractor + sign * alpha * jnp.abs(mean_best[None, :] - positions) * jnp.log(1 / u)
 
 
 def qpso(
@@ -87,7 +87,7 @@ def qpso(
         phi, u, s = common.uniforms(key, 3, state.positions.shape, dtype)
         a = common.schedule_value(schedule, state.iteration, dtype)
         x = qpso_update(state.positions, state.pbest_positions, state.gbest_position, a, phi, u, s)
-        x = jnp.clip(x, lower, upper)
+        x = jnp.clip(x, lower[None, :], upper[None, :])
         fitness, violation = common.evaluate(fun, x, args)
         return SwarmState(**common.update_bests(state, x, fitness, violation))
 

@@ -174,6 +174,7 @@ def redraw_out_of_bounds(
       positions: (num_particles, num_dims). lower, upper: (num_dims,).
       r: uniforms in (0, 1), shape (num_particles, num_dims).
     """
+    lower, upper = lower[None, :], upper[None, :]
     outside = ~((positions >= lower) & (positions <= upper))
     return jnp.where(outside, lower + r * (upper - lower), positions)
 
@@ -212,7 +213,7 @@ def init_fields(
     lower, upper = check_bounds(lower, upper)
     dtype = lower.dtype
     r = uniforms(key, 1, (num_particles, lower.shape[0]), dtype)[0]
-    positions = lower + r * (upper - lower)
+    positions = lower[None, :] + r * (upper - lower)[None, :]
     if x0 is not None:
         x0 = jnp.asarray(x0, dtype)
         if x0.shape != lower.shape:
