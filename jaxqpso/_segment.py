@@ -261,7 +261,7 @@ def _plan_flat(
     else:
         obj = objective_fn(b, h, model, problems, objective_data) * to_physical(model)
     factor = to_physical(model)[:, None]
-    return SegmentPlan(
+    plan = SegmentPlan(
         coeffs=coeffs,
         peak_acceleration=bz.max_abs(coeffs),
         peak_bound=peak_bound,
@@ -270,6 +270,41 @@ def _plan_flat(
         objective=obj,
         history=res.history * factor,
         history_violation=res.history_violation,
+    )
+    return _sanitised(plan, _valid_rows(problems))
+
+
+def _valid_rows(p: SegmentProblem) -> jax.Array:
+    """(B,) rows whose data are finite, with positive duration and limits, boundary within limits.
+
+    Host-side validation (`check=True`) raises on anything else before compiling; inside a user's
+    `jax.jit` values cannot be checked, so such rows come back flagged instead (`_sanitised`).
+    """
+    finite = jnp.all(jnp.stack([jnp.isfinite(f) for f in p]), axis=0)
+    positive = (p.duration > 0) & (p.vmax > 0) & (p.amax > 0) & (p.jmax > 0)
+    inside = (jnp.abs(p.v0) <= p.vmax) & (jnp.abs(p.v1) <= p.vmax)
+    inside = inside & (jnp.abs(p.a0) <= p.amax) & (jnp.abs(p.a1) <= p.amax)
+    return finite & positive & inside
+
+
+def _sanitised(plan: SegmentPlan, valid: jax.Array) -> SegmentPlan:
+    """NaN-free plans: invalid rows get zero coefficients, infinite violation, feasible=False."""
+    inf = jnp.asarray(jnp.inf, plan.max_violation.dtype)
+
+    def clean(x, bad_value):
+        keep = valid.reshape(valid.shape + (1,) * (x.ndim - 1)) & jnp.isfinite(x)
+        return jnp.where(keep, x, bad_value)
+
+    violation = clean(plan.max_violation, inf)
+    return SegmentPlan(
+        coeffs=clean(plan.coeffs, 0.0),
+        peak_acceleration=clean(plan.peak_acceleration, inf),
+        peak_bound=clean(plan.peak_bound, inf),
+        max_violation=violation,
+        feasible=plan.feasible & valid & (violation <= 0),
+        objective=clean(plan.objective, inf),
+        history=clean(plan.history, inf),
+        history_violation=clean(plan.history_violation, inf),
     )
 
 
@@ -303,10 +338,10 @@ def plan_segments(
     problems: SegmentProblem,
     *,
     key: jax.Array,
-    degree: int = 7,
+    degree: int = 8,
     objective: str | Callable = "peak_acceleration",
-    num_particles: int = 32,
-    num_iters: int = 150,
+    num_particles: int = 16,
+    num_iters: int = 50,
     subdivisions: int = 4,
     method: str = "iqpso",
     tie_break: float = 1e-4,
@@ -329,7 +364,9 @@ def plan_segments(
         `fold_in(key, index_offset + i)`, so a plan depends only on its problem, the key and its
         index: the same in any batch size or chunking.
       degree: Bernstein degree n >= 3 of the acceleration (n - 3 free coefficients; n = 3 is the
-        classic quintic). Default 7: see README for the accuracy/cost measurements behind it.
+        classic quintic). Default 8: on the seeded random set it is feasible in the model for
+        97.7 % of problems (degree 7: 97.3 %, 10: 98.0 %) at 5 free coefficients; README
+        gives the measurements.
       objective: "peak_acceleration" (the paper's Eq. 36, default), "peak_jerk",
         "acceleration_squared" (integral of a^2 dt), "jerk_squared" (integral of jerk^2 dt), or a
         JAX function `f(coeffs, problem, data) -> scalar` of one segment's (n + 1,) coefficients,
