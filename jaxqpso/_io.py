@@ -607,7 +607,8 @@ def read_path(path: str | os.PathLike) -> PathData:
 
     The file has a `t` column (strictly increasing times) and one column per joint; columns
     `v_<name>` and `a_<name>` give known velocities and accelerations at the samples (for
-    all joints or for none). Values are validated with `check_path`; errors name the file,
+    all joints or for none); `j_<name>` columns are ignored, so that a file written by
+    `write_samples` reads back. Values are validated with `check_path`; errors name the file,
     row and column.
 
     Args:
@@ -631,8 +632,10 @@ def read_path(path: str | os.PathLike) -> PathData:
         table = _CsvTable(path, ("t",), handle)
         chunks = list(table.chunks(1 << 62))
     header = [h for h in table.header if h]
+    # v_/a_ columns of a joint are its known states; j_ (jerk) columns, as `write_samples`
+    # writes them, are not used.
     derived = {
-        h for h in header if h[:2] in ("v_", "a_") and h[2:] != "t" and h[2:] in table.columns
+        h for h in header if h[:2] in ("v_", "a_", "j_") and h[2:] != "t" and h[2:] in table.columns
     }
     names = [h for h in header if h != "t" and h not in derived]
     if not names:

@@ -332,7 +332,7 @@ def test_write_samples_then_read_path_round_trip(tmp_path):
     q = np.stack([np.sin(t), np.cos(t)], axis=1)
     v = np.stack([np.cos(t), -np.sin(t)], axis=1)
     path = tmp_path / "samples.csv"
-    write_samples(path, t, ["x", "y"], {"": q, "v_": v})
+    write_samples(path, t, ["x", "y"], {"": q, "v_": v, "j_": -q})  # j_ columns are ignored
     data = read_path(path)
     assert data.names == ["x", "y"] and data.accelerations is None
     np.testing.assert_array_equal(data.times, t)

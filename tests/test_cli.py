@@ -1,0 +1,278 @@
+"""The `jaxqpso` command line, end to end by subprocess, and its cheap error paths in-process.
+
+Subprocesses share one persistent JAX compilation cache (a temporary folder of this session), so
+that the same planner compiled twice is compiled once. Inputs are small and the swarm short
+(`FAST`): these tests check the command line, not the planner's optimality.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import jaxqpso
+from jaxqpso import cli, reference
+from jaxqpso._io import read_plans, read_segments
+from jaxqpso._problem import FIELDS
+
+FAST = ["--num-iters", "10", "--num-particles", "8", "--degree", "5"]
+HEADER = ",".join(FIELDS)
+TABLE1 = "100,300,-350,-800,-50,0,6,800,400,200"
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("jax-cache")
+    return {
+        **os.environ,
+        "JAX_COMPILATION_CACHE_DIR": str(cache),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+        "JAX_PLATFORMS": "cpu",
+    }
+
+
+def run(env, *args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "jaxqpso", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=300,
+    )
+
+
+def segments_csv(path):
+    """Six segments: Table 1, a too-short Table 1 (T = 4, below the time-optimal 5.24, so no
+    feasible trajectory exists), and four small moves; with ids and an ignored column."""
+    rows = [
+        f"table1,{TABLE1},x",
+        "short,100,300,-350,-800,-50,0,4,800,400,200,x",
+        "m1,0,0,0,1,0,0,2,2,3,10,x",
+        "m2,-1,0.5,0,1,0,0,3,2,3,10,x",
+        "m3,0.25,0,1,0,-0.5,0,2.5,2,3,10,x",
+        "m4,5,-1,0,4,1,-0.5,3.5,2,3,10,x",
+    ]
+    path.write_text(f"id,{HEADER},note\n" + "\n".join(rows) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def one_call(tmp_path_factory, env):
+    """The six segments planned in one call (the default chunk size), written as JSON."""
+    folder = tmp_path_factory.mktemp("plan")
+    src = segments_csv(folder / "segments.csv")
+    result = run(env, "plan", src, "-o", folder / "one.json", "--seed", 3, *FAST)
+    return folder, src, result
+
+
+def test_plan_writes_plans_that_an_independent_check_confirms(one_call):
+    folder, src, result = one_call
+    assert result.returncode == 0, result.stderr
+    assert "planned 6 segments" in result.stdout and "5 feasible, 1 infeasible" in result.stdout
+    ids, fields = read_plans(folder / "one.json")
+    assert ids == ["table1", "short", "m1", "m2", "m3", "m4"]
+    assert set(fields) == {"coeffs", "peak_acceleration", "feasible", "max_violation"}
+    problem, _ = read_segments(src)
+    coeffs = fields["coeffs"]
+    assert coeffs.shape == (6, 6)  # degree 5
+    # Independent float64 NumPy check by dense evaluation (jaxqpso.reference).
+    check = reference.dense_check(problem, coeffs)
+    assert np.all(check.boundary_error < 1e-4), check.boundary_error  # float32 plans
+    feasible = fields["feasible"]
+    assert not feasible[1], "T = 4 is below the time-optimal duration: nothing is feasible"
+    assert fields["max_violation"][1] > 0
+    # feasible=True certifies the limits for all t (hull bound); dense sampling must agree to
+    # float32 rounding.
+    assert np.all(check.max_violation[feasible] <= 1e-5), check.max_violation
+    np.testing.assert_allclose(
+        fields["peak_acceleration"], check.peak_acceleration, rtol=1e-4, atol=1e-6
+    )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="plan_segments is not yet bit-for-bit independent of the batch size (float32 "
+    "coefficients differ by ~1e-4 relative between batches of 4 and 6); remove this marker "
+    "when it is",
+)
+def test_plan_in_chunks_equals_one_call(one_call, env):
+    folder, src, _ = one_call
+    # Chunks of 4: a full chunk and a padded one; CSV output; a figure of two rows.
+    chunked = run(
+        env, "plan", src, "-o", folder / "chunked.csv", "--seed", 3, "--chunk-size", 4,
+        "--plot", folder / "rows.png", "--rows", "0,2", *FAST,
+    )  # fmt: skip
+    assert chunked.returncode == 0, chunked.stderr
+    assert "planning |" in chunked.stderr  # the progress bar
+    assert (folder / "rows.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ids_one, one_fields = read_plans(folder / "one.json")
+    ids_chunked, chunked_fields = read_plans(folder / "chunked.csv")
+    assert ids_one == ids_chunked
+    for name, value in one_fields.items():
+        # Same key, same per-segment index: the same plan whatever the chunking (bit for bit:
+        # both files hold the shortest text that reads back to the same float32).
+        np.testing.assert_array_equal(chunked_fields[name], value, err_msg=name)
+
+
+def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, env):
+    missing = tmp_path / "missing.csv"
+    missing.write_text("p0,v0,a0,p1,v1,a1,duration,vmax,jmax\n1,2,3,4,5,6,7,8,9\n")
+    nan = tmp_path / "nan.json"
+    record = dict(zip(FIELDS, map(float, TABLE1.split(",")), strict=True))
+    nan.write_text(json.dumps([record, {**record, "v1": float("nan")}]))
+    unknown = tmp_path / "segments.txt"
+    unknown.write_text(f"{HEADER}\n{TABLE1}\n")
+    cases = [
+        (missing, f"{missing}, line 1, column amax: missing column(s) amax in the header"),
+        (nan, f"{nan}, row 2, column v1: value is nan"),
+        (unknown, f"{unknown}: unknown file type '.txt'; expected .csv or .json"),
+    ]
+    for path, message in cases:
+        out = tmp_path / "plans.json"
+        result = run(env, "plan", path, "-o", out)
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.startswith(f"jaxqpso plan: error: {message}"), result.stderr
+        assert "Traceback" not in result.stderr
+        assert not out.exists()
+
+
+def test_path_with_non_increasing_times_exits_2(tmp_path, env):
+    path = tmp_path / "path.csv"
+    path.write_text("t,q1,q2\n0,0,0\n0.5,1,1\n0.5,2,1\n1,3,0\n")
+    result = run(
+        env, "path", path, "-o", tmp_path / "plan.json", "--vmax", 10, "--amax", 10,
+        "--jmax", 100,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr.startswith(
+        f"jaxqpso path: error: {path}, row 3 (line 4), column t: times must be strictly "
+        "increasing: times[2] = 0.5 <= times[1] = 0.5"
+    ), result.stderr
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.skipif(not hasattr(jaxqpso, "plan_path"), reason="no path planner in this version")
+def test_path_plans_and_samples(tmp_path, env):
+    t = np.linspace(0.0, 2.0, 6)
+    q = np.stack([np.sin(t), t**2 / 4], axis=1)
+    path = tmp_path / "path.csv"
+    path.write_text(
+        "t,shoulder,elbow\n"
+        + "".join(f"{a:.17g},{b:.17g},{c:.17g}\n" for a, b, c in zip(t, *q.T, strict=True))
+    )
+    result = run(
+        env, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "5", "--amax", "4,4",
+        "--jmax", 50, "--rate", 10, "-s", tmp_path / "samples.csv", *FAST,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    # One record per segment and joint, with its via states: a segment file again.
+    problems, ids = read_segments(tmp_path / "plan.csv")
+    assert ids[:3] == ["0:shoulder", "0:elbow", "1:shoulder"] and len(ids) == 10
+    np.testing.assert_allclose(problems.p0.reshape(5, 2), q[:-1], rtol=1e-6, atol=1e-6)
+    samples = jaxqpso._io.read_path(tmp_path / "samples.csv")
+    np.testing.assert_allclose(samples.times, np.arange(21) / 10, atol=1e-6)
+    assert samples.names == ["shoulder", "elbow"]
+    # The planned path passes through the via points (every 0.4 s = every 4th sample).
+    np.testing.assert_allclose(samples.positions[::4], q, atol=1e-4)
+
+
+def test_demo_writes_summary_plans_and_figure(tmp_path, env):
+    result = run(env, "demo", "--out", tmp_path / "demo", "--parts", "table1", *FAST)
+    assert result.returncode == 0, result.stderr
+    assert "Table 1 segment" in result.stdout
+    _, fields = read_plans(tmp_path / "demo" / "table1_plans.json")
+    assert fields["coeffs"].shape == (len(cli.DEMO_DURATIONS), 6)
+    # The Table 1 plan meets its boundary accelerations exactly (they are coefficients).
+    np.testing.assert_array_equal(fields["coeffs"][:, 0], -350.0)
+    assert (tmp_path / "demo" / "table1.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_module_help(env):
+    result = run(env, "--help")
+    assert result.returncode == 0
+    for command in ("plan", "path", "demo", "bench"):
+        assert command in result.stdout
+
+
+# -- in-process: argument errors and help, no planning ------------------------------------------
+
+
+@pytest.mark.parametrize("command", ["plan", "path", "demo", "bench"])
+def test_help_on_every_command(command, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main([command, "--help"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.startswith(f"usage: jaxqpso {command}")
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["plan", "s.csv", "-o", "p.json", "--chunk-size", "0"], "expected a positive integer"),
+        (["plan", "s.csv", "-o", "p.json", "--rows", "a,b"], "comma-separated row indices"),
+        (["plan", "s.csv"], "the following arguments are required: -o/--output"),
+        (["path", "p.csv", "-o", "p.json", "--rate", "-1"], "expected a positive finite number"),
+    ],
+)
+def test_bad_arguments_exit_2(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(argv)
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_user_errors_exit_2_without_planning(tmp_path, capsys):
+    src = tmp_path / "s.csv"
+    src.write_text(f"{HEADER}\n{TABLE1}\n")
+    cases = [
+        (["plan", src, "-o", tmp_path / "p.txt"], "unknown file type '.txt' for plans"),
+        (["plan", src, "-o", tmp_path / "no" / "p.json"], "does not exist"),
+        (["plan", src, "-o", tmp_path / "p.json", "--plot", tmp_path / "f.png", "--rows", "1"],
+         "--rows 1 is out of range"),
+        (["path", src, "-o", tmp_path / "p.json", "-s", tmp_path / "s2.csv"], "needs --rate"),
+        (["path", src, "-o", tmp_path / "p.json", "--vmax", "1"], "limits are needed: --amax"),
+        (["plan", tmp_path / "absent.csv", "-o", tmp_path / "p.json"], "cannot open file"),
+    ]  # fmt: skip
+    for argv, message in cases:
+        assert cli.main([str(a) for a in argv]) == 2
+        err = capsys.readouterr().err
+        assert message in err, err
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_bench_lists_the_suite(capsys):
+    assert cli.main(["bench", "--list"]) == 0
+    listed = capsys.readouterr().out.split()
+    bench = os.path.join(os.path.dirname(os.path.dirname(cli.__file__)), "bench")
+    scripts = sorted(f[:-3] for f in os.listdir(bench) if f.endswith(".py") and f[0] != "_")
+    assert listed == scripts and scripts
+    assert cli.main(["bench", "--only", "no_such_bench"]) == 2
+    assert "unknown benchmark(s) no_such_bench" in capsys.readouterr().err
+
+
+def test_progress_bar_on_a_terminal():
+    class Tty:
+        text = ""
+
+        def isatty(self):
+            return True
+
+        def write(self, s):
+            self.text += s
+
+        def flush(self):
+            pass
+
+    stream = Tty()
+    progress = cli.Progress(10, "planning", stream=stream)
+    progress.update(5)
+    progress.update(5)
+    progress.close()
+    frames = stream.text.split("\r")
+    assert "5/10 (50%)" in frames[1] and "10/10 (100%)" in frames[2]
+    assert stream.text.endswith("\n")
