@@ -4,6 +4,16 @@ The public API is what this module re-exports; everything else lives in private 
 """
 
 from jaxqpso._bernstein import evaluate, quintic_coeffs
+from jaxqpso._io import (
+    InputFileError,
+    PlanWriter,
+    iter_segment_chunks,
+    read_path,
+    read_plans,
+    read_segments,
+    write_plans,
+    write_samples,
+)
 from jaxqpso._iqpso import iqpso
 from jaxqpso._minimize import OptimizeResult, minimize
 from jaxqpso._problem import SegmentProblem
@@ -24,18 +34,25 @@ from jaxqpso._stewart import (
     stewart_platform,
 )
 from jaxqpso._swarm_common import SwarmState, deb_better
+from jaxqpso._validate import InvalidInputError, check_key, check_path, check_segment_problem
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CubicSpline",
     "HelixMotion",
+    "InputFileError",
+    "InvalidInputError",
     "OptimizeResult",
     "PSOState",
+    "PlanWriter",
     "SegmentPlan",
     "SegmentProblem",
     "StewartPlatform",
     "SwarmState",
+    "check_key",
+    "check_path",
+    "check_segment_problem",
     "cubic_spline",
     "deb_better",
     "evaluate",
@@ -44,14 +61,20 @@ __all__ = [
     "helix_motion",
     "helix_pose",
     "iqpso",
+    "iter_segment_chunks",
     "minimize",
     "plan_segments",
     "pose_error",
     "pso",
     "qpso",
     "quintic_coeffs",
+    "read_path",
+    "read_plans",
+    "read_segments",
     "stewart_fk",
     "stewart_ik",
     "stewart_limb_rates",
     "stewart_platform",
+    "write_plans",
+    "write_samples",
 ]
