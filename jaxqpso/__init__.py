@@ -16,6 +16,7 @@ from jaxqpso._io import (
 )
 from jaxqpso._iqpso import iqpso
 from jaxqpso._minimize import OptimizeResult, minimize
+from jaxqpso._path import PathPlan, plan_path, sample_path
 from jaxqpso._problem import SegmentProblem
 from jaxqpso._pso import PSOState, pso
 from jaxqpso._qpso import qpso
@@ -45,6 +46,7 @@ __all__ = [
     "InvalidInputError",
     "OptimizeResult",
     "PSOState",
+    "PathPlan",
     "PlanWriter",
     "SegmentPlan",
     "SegmentProblem",
@@ -63,6 +65,7 @@ __all__ = [
     "iqpso",
     "iter_segment_chunks",
     "minimize",
+    "plan_path",
     "plan_segments",
     "pose_error",
     "pso",
@@ -71,6 +74,7 @@ __all__ = [
     "read_path",
     "read_plans",
     "read_segments",
+    "sample_path",
     "stewart_fk",
     "stewart_ik",
     "stewart_limb_rates",
