@@ -94,12 +94,6 @@ def test_plan_writes_plans_that_an_independent_check_confirms(one_call):
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="plan_segments is not yet bit-for-bit independent of the batch size (float32 "
-    "coefficients differ by ~1e-4 relative between batches of 4 and 6); remove this marker "
-    "when it is",
-)
 def test_plan_in_chunks_equals_one_call(one_call, env):
     folder, src, _ = one_call
     # Chunks of 4: a full chunk and a padded one; CSV output; a figure of two rows.
