@@ -153,8 +153,14 @@ def _matvec(m: np.ndarray, x: jax.Array) -> jax.Array:
     The explicit reduction keeps the arithmetic (and so the bits) independent of the batch size,
     which a batched dot product does not promise.
     """
-    m = _const(m, x.dtype).reshape((1,) * (x.ndim - 1) + m.shape)
-    return jnp.sum(m * x[..., None, :], axis=-1)
+    # Also: XLA:CPU (jaxlib 0.10) miscompiles a broadcast-multiply-sum whose result feeds a max
+    # reduction at some batch sizes (255..300 rows seen), so the sum is unrolled into adds.
+    m = _const(m, x.dtype)
+    lift = (1,) * (x.ndim - 1)
+    out = m[:, 0].reshape(lift + m.shape[:1]) * x[..., 0:1]
+    for k in range(1, m.shape[1]):
+        out = out + m[:, k].reshape(lift + m.shape[:1]) * x[..., k : k + 1]
+    return out
 
 
 def velocity_coeffs(problems: SegmentProblem, coeffs: jax.Array) -> jax.Array:
@@ -214,7 +220,12 @@ def bernstein_basis(n: int, tau: jax.Array) -> jax.Array:
 
 def bernstein_eval(c: jax.Array, tau: jax.Array) -> jax.Array:
     """Evaluate Bernstein polynomials with coefficients c (*batch, m + 1) at tau (*batch, num)."""
-    return jnp.sum(bernstein_basis(c.shape[-1] - 1, tau) * c[..., None, :], axis=-1)
+    basis = bernstein_basis(c.shape[-1] - 1, tau)
+    # Unrolled over k for the same reason as `_matvec`.
+    out = basis[..., 0] * c[..., 0:1]
+    for k in range(1, c.shape[-1]):
+        out = out + basis[..., k] * c[..., k : k + 1]
+    return out
 
 
 def evaluate(problems: SegmentProblem, coeffs: jax.Array, t: jax.Array):
