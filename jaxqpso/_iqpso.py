@@ -52,7 +52,8 @@ def group_dispersion(positions: jax.Array, lower: jax.Array, upper: jax.Array) -
     of the box, and gives one value per coordinate shared by all particles. The gain 16
     (rather than 4, where gs > 0 from the start) keeps the early search as wide as QPSO's.
     """
-    spread = jnp.mean(jnp.abs(positions - jnp.mean(positions, axis=0, keepdims=True)), axis=0)
+    centre = common.particle_mean(positions)[None, :]
+    spread = common.particle_mean(jnp.abs(positions - centre))
     return jnp.clip(1 - 16 * spread / (upper - lower), 0, 1)
 
 
@@ -90,7 +91,7 @@ def iqpso_update(
     Returns:
       The new positions, shape (P, D), not yet limited to the box.
     """
-    mean_best = jnp.mean(pbest_positions, axis=0)  # Eq. 31
+    mean_best = common.particle_mean(pbest_positions)  # Eq. 31
     g = gbest_position[None, :]
     attractor = g + phi * ip[:, None] * (pbest_positions - g)  # Eq. 33
     if dispersion == "literal":

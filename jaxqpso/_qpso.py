@@ -36,7 +36,7 @@ def qpso_update(
     Returns:
       The new positions, shape (P, D), not yet limited to the box.
     """
-    mean_best = jnp.mean(pbest_positions, axis=0)  # Eq. 31
+    mean_best = common.particle_mean(pbest_positions)  # Eq. 31
     attractor = phi * pbest_positions + (1 - phi) * gbest_position[None, :]  # Eq. 10-11
     sign = jnp.where(sign_draw < 0.5, jnp.ones_like(u), -jnp.ones_like(u))
     # Eq. 28 with L = 2 alpha |C - X| (Eq. 30).

@@ -163,6 +163,26 @@ def uniforms(key: jax.Array, num: int, shape: tuple[int, ...], dtype) -> jax.Arr
 # --------------------------------------------------------------------------- shared steps
 
 
+def particle_mean(x: jax.Array) -> jax.Array:
+    """Mean over the particle axis (axis 0) by a fixed pairwise tree of elementwise adds.
+
+    XLA on CPU emits `jnp.mean` / `jnp.sum` reductions with a summation order (and FMA
+    contraction) that depends on the shape of the whole batch, so a vmapped run would differ
+    from the per-problem runs in the last bits. Elementwise adds in a fixed tree give the same
+    bits for any batch size. Shape (P, ...) -> (...).
+    """
+    num = x.shape[0]
+    width = 1 << max(num - 1, 0).bit_length()
+    if width > num:  # pad to a power of two with exact zeros
+        x = jnp.concatenate([x, jnp.zeros((width - num, *x.shape[1:]), x.dtype)])
+    while x.shape[0] > 1:
+        half = x.shape[0] // 2
+        x = x[:half] + x[half:]
+    return x[0] / jnp.asarray(num, x.dtype)
+
+
+
+
 def redraw_out_of_bounds(
     positions: jax.Array, lower: jax.Array, upper: jax.Array, r: jax.Array
 ) -> jax.Array:
