@@ -47,8 +47,11 @@ def run(env, *args, cwd=None):
 
 
 def segments_csv(path):
-    """Six segments: Table 1, a too-short Table 1 (T = 4, below the time-optimal 5.24, so no
-    feasible trajectory exists), and four small moves; with ids and an ignored column."""
+    """Ten segments: Table 1, a too-short Table 1 (T = 4, below the time-optimal 5.24, so no
+    feasible trajectory exists), and eight small moves; with ids and an ignored column.
+
+    Ten rows planned in one call and in chunks of 4 compile the same shapes as the path test
+    (5 segments x 2 joints) and the demo (4 durations), which the compilation cache reuses."""
     rows = [
         f"table1,{TABLE1},x",
         "short,100,300,-350,-800,-50,0,4,800,400,200,x",
@@ -56,6 +59,10 @@ def segments_csv(path):
         "m2,-1,0.5,0,1,0,0,3,2,3,10,x",
         "m3,0.25,0,1,0,-0.5,0,2.5,2,3,10,x",
         "m4,5,-1,0,4,1,-0.5,3.5,2,3,10,x",
+        "m5,0,0,0,-1,0,0,2,2,3,10,x",
+        "m6,1,0,0,1,0,0,1,2,3,10,x",
+        "m7,0,1,0,2,1,0,2,2,3,10,x",
+        "m8,-2,0,-1,-1,0.5,1,2,2,3,10,x",
     ]
     path.write_text(f"id,{HEADER},note\n" + "\n".join(rows) + "\n")
     return path
@@ -63,7 +70,7 @@ def segments_csv(path):
 
 @pytest.fixture(scope="module")
 def one_call(tmp_path_factory, env):
-    """The six segments planned in one call (the default chunk size), written as JSON."""
+    """The ten segments planned in one call (the default chunk size), written as JSON."""
     folder = tmp_path_factory.mktemp("plan")
     src = segments_csv(folder / "segments.csv")
     result = run(env, "plan", src, "-o", folder / "one.json", "--seed", 3, *FAST)
@@ -73,13 +80,13 @@ def one_call(tmp_path_factory, env):
 def test_plan_writes_plans_that_an_independent_check_confirms(one_call):
     folder, src, result = one_call
     assert result.returncode == 0, result.stderr
-    assert "planned 6 segments" in result.stdout and "5 feasible, 1 infeasible" in result.stdout
+    assert "planned 10 segments" in result.stdout and "9 feasible, 1 infeasible" in result.stdout
     ids, fields = read_plans(folder / "one.json")
-    assert ids == ["table1", "short", "m1", "m2", "m3", "m4"]
+    assert ids == ["table1", "short"] + [f"m{i}" for i in range(1, 9)]
     assert set(fields) == {"coeffs", "peak_acceleration", "feasible", "max_violation"}
     problem, _ = read_segments(src)
     coeffs = fields["coeffs"]
-    assert coeffs.shape == (6, 6)  # degree 5
+    assert coeffs.shape == (10, 6)  # degree 5
     # Independent float64 NumPy check by dense evaluation (jaxqpso.reference).
     check = reference.dense_check(problem, coeffs)
     assert np.all(check.boundary_error < 1e-4), check.boundary_error  # float32 plans
@@ -96,7 +103,7 @@ def test_plan_writes_plans_that_an_independent_check_confirms(one_call):
 
 def test_plan_in_chunks_equals_one_call(one_call, env):
     folder, src, _ = one_call
-    # Chunks of 4: a full chunk and a padded one; CSV output; a figure of two rows.
+    # Chunks of 4: two full chunks and a padded one; CSV output; a figure of two rows.
     chunked = run(
         env, "plan", src, "-o", folder / "chunked.csv", "--seed", 3, "--chunk-size", 4,
         "--plot", folder / "rows.png", "--rows", "0,2", *FAST,
