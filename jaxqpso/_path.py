@@ -38,8 +38,10 @@ at 40 samples) at the price of the target's own acceleration peaks, and where bo
 feasible every blend is. The limits of the result are certified again on the subdivided hulls.
 
 A user objective of the trajectory can also be given to the swarm (`objective=callable`,
-passed to `jaxqpso.plan_segments`); a deviation-weighted objective there did not converge below
-about 2e-4 mm in our measurements, which is why tracking uses the closed-form fit.
+passed to `jaxqpso.plan_segments`). We tried peak + w * deviation there first: on the Stewart
+helix with 41 samples and w from 1e4 to 1e8 (1/s^2) the swarm stalled at 2e-4 to 1e-3 mm, where
+the exact fit reaches 2e-12 mm; the optimum sits within 0.3 % of the search-box radius of the
+box centre, so the swarm would have to resolve about 1e-7 of its box. Hence the closed form.
 """
 
 from __future__ import annotations
