@@ -1,0 +1,230 @@
+"""The segment planner against the exact linear programme (HiGHS) and independent dense checks.
+
+Thresholds (issue targets at the default settings): on 300 seeded random problems the planner's
+certified peak is within 0.1 % of the exact degree-n optimum at the median and 1 % at the 95th
+percentile; every problem the LP finds feasible is found feasible; no plan claimed feasible breaks
+a limit by more than 1e-5 relative (float32) / 1e-9 (float64) under dense NumPy evaluation.
+"""
+
+import functools
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxqpso import SegmentProblem, evaluate, plan_segments, reference
+
+DEGREE, PIECES = 8, 4  # the planner's defaults
+COUNT = 300
+
+
+@functools.cache
+def _problem_set():
+    ps = reference.random_problems(0, COUNT)
+    lp = [
+        reference.hull_lp({f: float(ps[f][i]) for f in reference.FIELDS}, DEGREE, PIECES)
+        for i in range(COUNT)
+    ]
+    return ps, lp
+
+
+def _as_problem(ps, dtype):
+    return SegmentProblem(*(jnp.asarray(ps[f], dtype) for f in reference.FIELDS))
+
+
+def _dense_violation(ps, coeffs):
+    """Largest relative limit violation by dense NumPy evaluation (independent of the planner)."""
+    t = np.linspace(0, 1, 2001)[None, :] * ps["duration"][:, None]
+    _, v, a, j = reference.evaluate(ps, np.asarray(coeffs, np.float64), t)
+    ratio = np.max(
+        np.stack(
+            [
+                np.abs(v).max(-1) / ps["vmax"],
+                np.abs(a).max(-1) / ps["amax"],
+                np.abs(j).max(-1) / ps["jmax"],
+            ]
+        ),
+        axis=0,
+    )
+    return ratio - 1.0, np.abs(a).max(-1)
+
+
+@pytest.mark.parametrize("dtype,tol", [("float32", 1e-5), ("float64", 1e-9)])
+def test_gap_to_exact_optimum_and_feasibility(dtype, tol, request):
+    if dtype == "float64":
+        request.getfixturevalue("x64")
+    ps, lp = _problem_set()
+    plan = plan_segments(_as_problem(ps, getattr(jnp, dtype)), key=jax.random.key(0))
+    assert plan.coeffs.dtype == getattr(jnp, dtype)
+    lp_feasible = np.array([s.status == "optimal" for s in lp])
+    lp_peak = np.array([s.peak_acceleration for s in lp])
+    feasible = np.asarray(plan.feasible)
+    assert lp_feasible.mean() > 0.9  # the set is meaningful
+    # Every problem the exact reference finds feasible is found feasible ...
+    assert np.all(feasible[lp_feasible])
+    # ... and a problem with no feasible trajectory in the model is never claimed feasible.
+    assert not np.any(feasible[~lp_feasible])
+    assert np.all(np.asarray(plan.max_violation)[~lp_feasible] > 0)
+    gap = (np.asarray(plan.peak_bound, np.float64) - lp_peak)[lp_feasible] / lp_peak[lp_feasible]
+    assert np.median(gap) <= 1e-3
+    assert np.percentile(gap, 95) <= 1e-2
+    # The LP is the optimum: the planner cannot beat it beyond rounding.
+    assert gap.min() >= -10 * np.finfo(dtype).eps * 100
+    # Claimed feasibility checked independently; the continuous peak is what dense sampling sees.
+    violation, dense_peak = _dense_violation(ps, plan.coeffs)
+    assert np.all(violation[feasible] <= tol)
+    peak = np.asarray(plan.peak_acceleration, np.float64)
+    assert np.all(peak >= dense_peak * (1 - 100 * np.finfo(dtype).eps))
+    assert np.all(peak <= dense_peak * (1 + 1e-5))
+    assert np.all(np.asarray(plan.peak_bound) >= peak * (1 - 100 * np.finfo(dtype).eps))
+    for field in plan:
+        assert np.all(np.isfinite(np.asarray(field, np.float64)))
+
+
+def test_boundary_conditions_hold_by_construction(x64):
+    ps, _ = _problem_set()
+    plan = plan_segments(_as_problem(ps, jnp.float64), key=jax.random.key(1), num_iters=5)
+    end = np.stack([np.zeros(COUNT), ps["duration"]], axis=-1)
+    p, v, a, _ = (np.asarray(x) for x in evaluate(_as_problem(ps, jnp.float64), plan.coeffs, end))
+    for got, field, lim in [(p, "p", None), (v, "v", "vmax"), (a, "a", "amax")]:
+        scale = np.abs(np.stack([ps[field + "0"], ps[field + "1"]])).max(0)
+        if lim is not None:
+            scale = np.maximum(scale, ps[lim])
+        else:
+            scale = np.maximum(scale, ps["vmax"] * ps["duration"])
+        assert np.all(np.abs(got[:, 0] - ps[field + "0"]) <= 1e-9 * scale)
+        assert np.all(np.abs(got[:, 1] - ps[field + "1"]) <= 1e-9 * scale)
+
+
+def test_table1_reaches_the_boundary_acceleration():
+    # T = 6: the optimum of max|a| is |a0| = 350 (PAPER-NOTES); the tie-break keeps it.
+    table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 6.0, 800.0, 400.0, 200.0)
+    plan = plan_segments(table1, key=jax.random.key(0))
+    assert bool(plan.feasible)
+    assert abs(float(plan.peak_acceleration) - 350.0) <= 350.0 * 1e-4
+
+
+def test_tie_break_lowers_the_rms_among_equal_peaks(x64):
+    table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 8.0, 800.0, 400.0, 200.0)
+    with_tb = plan_segments(table1, key=jax.random.key(0))
+    without = plan_segments(table1, key=jax.random.key(0), tie_break=0.0)
+    t = jnp.linspace(0, 8.0, 4001)
+    rms = [
+        float(jnp.sqrt(jnp.mean(evaluate(table1, p.coeffs, t)[2] ** 2))) for p in (with_tb, without)
+    ]
+    assert abs(float(with_tb.peak_acceleration) - 350) < 0.05
+    assert rms[0] < rms[1]
+
+
+@pytest.mark.parametrize("objective", ["peak_jerk", "acceleration_squared", "jerk_squared"])
+def test_other_objectives_improve_on_the_minimum_norm_start(x64, objective):
+    # The swarm starts from the minimum-norm trajectory (particle 0), so wherever that start is
+    # feasible the plan is feasible and at least as good, measured independently here.
+    from scipy.integrate import simpson
+
+    from jaxqpso import _bernstein as bz
+
+    ps, _ = _problem_set()
+    sub = {f: ps[f][:20] for f in reference.FIELDS}
+    prob = _as_problem(sub, jnp.float64)
+    plan = plan_segments(prob, key=jax.random.key(2), objective=objective)
+    start = np.asarray(bz.particular_coeffs(prob, DEGREE))
+
+    def measured(coeffs):
+        t = np.linspace(0, 1, 4001)[None, :] * sub["duration"][:, None]
+        _, v, a, j = reference.evaluate(sub, coeffs, t)
+        value = {
+            "peak_jerk": np.abs(j).max(-1),
+            "acceleration_squared": simpson(a**2, x=t, axis=-1),
+            "jerk_squared": simpson(j**2, x=t, axis=-1),
+        }[objective]
+        ratio = np.max(
+            [
+                np.abs(v).max(-1) / sub["vmax"],
+                np.abs(a).max(-1) / sub["amax"],
+                np.abs(j).max(-1) / sub["jmax"],
+            ],
+            axis=0,
+        )
+        return value, ratio
+
+    start_value, start_ratio = measured(start)
+    plan_value, _ = measured(np.asarray(plan.coeffs))
+    clear = start_ratio < 0.7  # feasible with a margin that no hull bound at S = 4 can eat
+    assert clear.sum() >= 5
+    assert np.all(np.asarray(plan.feasible)[clear])
+    assert np.all(plan_value[clear] <= start_value[clear] * (1 + 1e-6))
+    # The reported objective is the measured one (exact for the squared ones).
+    if objective != "peak_jerk":
+        np.testing.assert_allclose(np.asarray(plan.objective), plan_value, rtol=1e-8)
+
+
+def test_callable_objective_with_per_segment_data():
+    # Minimise the squared distance of a(T/2) from a per-segment target value.
+    prob = SegmentProblem(0.0, 0.0, 0.0, jnp.array([1.0, 2.0]), 0.0, 0.0, 2.0, 10.0, 10.0, 100.0)
+    target = jnp.array([0.5, -0.5])
+
+    def objective(coeffs, problem, data):
+        _, _, a, _ = evaluate(problem, coeffs, problem.duration[None] / 2)
+        return (a[0] - data) ** 2
+
+    plan = plan_segments(
+        prob, key=jax.random.key(3), objective=objective, objective_data=target, num_iters=100
+    )
+    _, _, a, _ = evaluate(prob, plan.coeffs, jnp.array([1.0]))
+    np.testing.assert_allclose(np.asarray(a[:, 0]), np.asarray(target), atol=1e-3)
+
+
+def test_batch_shapes_jit_vmap_scan_and_no_retrace():
+    prob = SegmentProblem(
+        0.0, 0.0, 0.0, jnp.arange(1.0, 7.0).reshape(2, 3), 0.0, 0.0, 2.0, 10.0, 10.0, 100.0
+    )
+    plan = plan_segments(prob, key=jax.random.key(0), num_iters=10)
+    assert plan.coeffs.shape == (2, 3, 9) and plan.history.shape == (2, 3, 10)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def planned(p1, key):
+        p = prob._replace(p1=p1)
+        return plan_segments(p, key=key, num_iters=10).peak_acceleration
+
+    first = planned(prob.p1, jax.random.key(0))
+    second = planned(prob.p1 * 0.5, jax.random.key(1))  # new data, same shape: no retrace
+    assert first.shape == second.shape == (2, 3)
+    np.testing.assert_allclose(np.asarray(first), np.asarray(plan.peak_acceleration), rtol=0)
+
+    # vmap over keys, and lax.scan over a sequence of end positions.
+    keys = jax.random.split(jax.random.key(4), 3)
+    vm = jax.vmap(lambda k: plan_segments(prob, key=k, num_iters=10).peak_acceleration)(keys)
+    assert vm.shape == (3, 2, 3)
+
+    def body(carry, p1):
+        out = plan_segments(prob._replace(p1=p1), key=jax.random.key(0), num_iters=10)
+        return carry + out.peak_acceleration.sum(), out.feasible
+
+    total, feas = jax.lax.scan(body, jnp.float32(0), jnp.stack([prob.p1, prob.p1 * 0.5]))
+    assert feas.shape == (2, 2, 3) and bool(jnp.all(feas)) and bool(jnp.isfinite(total))
+
+
+def test_same_key_same_plan_and_batch_independence():
+    ps, _ = _problem_set()
+    prob = _as_problem({f: ps[f][:40] for f in reference.FIELDS}, jnp.float32)
+    a = plan_segments(prob, key=jax.random.key(5))
+    b = plan_segments(prob, key=jax.random.key(5))
+    chex.assert_trees_all_equal(a, b)
+    one = plan_segments(
+        SegmentProblem(*(f[7:8] for f in prob)), key=jax.random.key(5), index_offset=7
+    )
+    np.testing.assert_array_equal(np.asarray(one.coeffs[0]), np.asarray(a.coeffs[7]))
+
+
+def test_ten_thousand_segments_in_one_call():
+    ps, _ = _problem_set()
+    idx = np.arange(10_000) % COUNT
+    prob = SegmentProblem(*(jnp.asarray(ps[f][idx], jnp.float32) for f in reference.FIELDS))
+    plan = plan_segments(prob, key=jax.random.key(0), num_iters=20)
+    assert plan.coeffs.shape == (10_000, DEGREE + 1)
+    assert np.all(np.isfinite(np.asarray(plan.coeffs)))
+    assert np.asarray(plan.feasible).mean() > 0.9
