@@ -56,7 +56,12 @@ def minimize(
     The run is one `jax.lax.scan` of the method's `step`, so `minimize` works inside `jax.jit`
     (with `fun`, `method`, `num_particles`, `num_iters` and the options static) and under
     `jax.vmap` over `key`, `lower`, `upper`, `args` and `x0`. The same key gives the same
-    result bit for bit, batched or not.
+    result bit for bit. A batched run equals the per-problem runs bit for bit where XLA emits
+    the same arithmetic for both: the swarm avoids batch-dependent reductions, but on CPUs
+    with FMA, XLA fuses a*b+c in vectorised loop bodies and not in their remainders, so the
+    last bits (and, after many iterations, the path of a chaotic swarm) can differ unless
+    FMA is off (`XLA_FLAGS=--xla_cpu_max_isa=AVX`) and `fun` writes short sums as explicit
+    adds rather than `jnp.sum` (whose order XLA picks per shape).
 
     Args:
       fun: `fun(x, args)` (or `fun(x)` when `args` is None), x of shape (num_dims,), returning

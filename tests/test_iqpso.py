@@ -126,35 +126,41 @@ def _rastrigin(x, o):
     return 10.0 * z.shape[0] + jnp.sum(z**2 - 10.0 * jnp.cos(2 * jnp.pi * z))
 
 
-def _final_errors(fun, num_dims, box, method, num_iters, shifted, num_seeds, seed=0, **options):
-    """Final best objective (= error, optimum 0) of `num_seeds` seeded runs, float64 numpy."""
+def _final_errors(fun, num_dims, box, method, num_iters, num_seeds, seed=0, **options):
+    """Final best objective (= error, optimum 0) of seeded runs, unshifted and shifted.
+
+    One compiled call runs `num_seeds` problems without shift and the same seeds with a shift
+    o ~ U(-0.8 box, 0.8 box)^D; returns two float64 numpy arrays of shape (num_seeds,).
+    """
     lo, hi = -box * jnp.ones(num_dims), box * jnp.ones(num_dims)
     keys = jax.random.split(jax.random.key(seed), num_seeds)
     o = jax.random.uniform(jax.random.key(seed + 1), (num_seeds, num_dims), jnp.float64,
                            -0.8 * box, 0.8 * box)
-    o = o if shifted else jnp.zeros_like(o)
 
     def run(key, o):
         return jaxqpso.minimize(fun, lo, hi, key=key, method=method, num_particles=40,
                                 num_iters=num_iters, args=o, **options).fun
 
-    return np.asarray(jax.jit(jax.vmap(run))(keys, o))
+    out = jax.jit(jax.vmap(run))(jnp.concatenate([keys, keys]),
+                                 jnp.concatenate([jnp.zeros_like(o), o]))
+    out = np.asarray(out)
+    return out[:num_seeds], out[num_seeds:]
 
 
 @pytest.mark.parametrize("num_dims, num_iters", [(10, 500), (30, 1000)])
 def test_iqpso_solves_sphere_and_shifted_sphere(x64, num_dims, num_iters):
     # Threshold: every one of 5 seeds below 1e-12 (float64, box [-100, 100]^D, shift o uniform
     # in [-80, 80]^D, 40 particles).
-    for shifted in (False, True):
-        err = _final_errors(_sphere, num_dims, 100.0, "iqpso", num_iters, shifted, 5)
-        assert np.all(err < 1e-12), (shifted, err)
+    plain, shifted = _final_errors(_sphere, num_dims, 100.0, "iqpso", num_iters, 5)
+    assert np.all(plain < 1e-12), plain
+    assert np.all(shifted < 1e-12), shifted
 
 
 def test_iqpso_no_worse_than_qpso_on_shifted_rastrigin30(x64):
     # Same budget (40 particles, 400 iterations), 12 seeds, shifted 30-D Rastrigin on
     # [-5.12, 5.12]^30: median final error of default IQPSO <= that of QPSO.
-    iq = _final_errors(_rastrigin, 30, 5.12, "iqpso", 400, True, 12)
-    qp = _final_errors(_rastrigin, 30, 5.12, "qpso", 400, True, 12)
+    iq = _final_errors(_rastrigin, 30, 5.12, "iqpso", 400, 12)[1]
+    qp = _final_errors(_rastrigin, 30, 5.12, "qpso", 400, 12)[1]
     assert np.median(iq) <= np.median(qp), (np.median(iq), np.median(qp))
 
 
@@ -162,11 +168,8 @@ def test_default_iqpso_has_no_origin_bias_and_literal_has(x64):
     # 10-D Sphere on [-100, 100]^10 after 120 iterations (errors well above round-off),
     # 8 seeds. Default: median error shifted / unshifted within a factor 10 either way.
     # Literal reading: shifted at least 1e6 times worse than unshifted (origin-seeking).
-    plain = np.median(_final_errors(_sphere, 10, 100.0, "iqpso", 120, False, 8))
-    shift = np.median(_final_errors(_sphere, 10, 100.0, "iqpso", 120, True, 8))
+    plain, shift = map(np.median, _final_errors(_sphere, 10, 100.0, "iqpso", 120, 8))
     assert 0.1 < shift / plain < 10.0, (plain, shift)
-    lit_plain = np.median(
-        _final_errors(_sphere, 10, 100.0, "iqpso", 120, False, 8, dispersion="literal"))
-    lit_shift = np.median(
-        _final_errors(_sphere, 10, 100.0, "iqpso", 120, True, 8, dispersion="literal"))
+    lit_plain, lit_shift = map(
+        np.median, _final_errors(_sphere, 10, 100.0, "iqpso", 120, 8, dispersion="literal"))
     assert lit_shift > 1e6 * lit_plain, (lit_plain, lit_shift)

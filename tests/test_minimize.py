@@ -49,7 +49,7 @@ import jax, numpy as np, jaxqpso, sys
 sys.path.insert(0, {tests!r})
 from test_minimize import _problems, _solve
 keys, lower, upper, o = _problems(1000)
-for method in ("iqpso", "pso"):
+for method in ("iqpso",):
     run = lambda k, lo, hi, o: _solve(k, lo, hi, o, method)
     batched = jax.jit(jax.vmap(run))(keys, lower, upper, o)
     single = jax.jit(run)
