@@ -25,6 +25,7 @@ Writes bench/results/example3.json, example3.md and example3_convergence.png.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import platform
 import time
@@ -182,7 +183,12 @@ def main() -> None:
         },
         "limits": LIMITS,
         "dense_times": NUM_DENSE,
-        "planner": "plan_segments defaults",
+        "planner": {
+            name: param.default
+            for name, param in inspect.signature(jaxqpso.plan_segments).parameters.items()
+            if name
+            in ("degree", "num_particles", "num_iters", "subdivisions", "method", "tie_break")
+        },
         "dtype": "float64",
         "device": str(jax.devices()[0]),
         "jax": jax.__version__,
