@@ -1,0 +1,355 @@
+"""Reliability of the public planner: bad input, infeasible and extreme problems, verification at
+scale, determinism.
+
+Every check of a plan here is independent of the planner's own arithmetic: limits, boundary
+conditions and peaks are measured by the float64 NumPy evaluator of bench/verify.py (dense grid
+plus golden-section search, written from the model's definition), and least violations are
+compared with the exact linear programme `jaxqpso.reference.hull_lp`.
+
+Tolerances (the guarantee stated in README, "Guarantees"): a plan with feasible=True meets every
+limit up to a relative 1e-5 in float32 and 1e-9 in float64, and its boundary conditions hold to
+1e-5 (float32) and 1e-11 (float64) relative to the segment's scale (`verify.BOUNDARY_TOL`).
+"""
+
+import importlib.util
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxqpso
+from jaxqpso import SegmentProblem, plan_path, plan_segments, reference
+from jaxqpso._validate import InvalidInputError
+
+_spec = importlib.util.spec_from_file_location(
+    "verify", Path(__file__).resolve().parents[1] / "bench" / "verify.py"
+)
+verify = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(verify)
+
+FIELDS = reference.FIELDS
+# Table 1 of the paper (split of the row as in PAPER-NOTES.md), T = 6.
+TABLE1 = dict(
+    p0=100.0, v0=300.0, a0=-350.0, p1=-800.0, v1=-50.0, a1=0.0,
+    duration=6.0, vmax=800.0, amax=400.0, jmax=200.0,
+)  # fmt: skip
+# Number of random problems of the CI verification (the issue asks for >= 100,000).
+CI_COUNT = 100_000
+CI_CHUNK = 25_000
+
+
+def problem_of(rows, dtype=jnp.float32):
+    """SegmentProblem of a list of dicts (or one dict of arrays), fields as `dtype` arrays."""
+    if isinstance(rows, dict):
+        return SegmentProblem(*(jnp.asarray(rows[k], dtype) for k in FIELDS))
+    return SegmentProblem(*(jnp.asarray([r[k] for r in rows], dtype) for k in FIELDS))
+
+
+def host(plan):
+    return jax.tree_util.tree_map(np.asarray, plan)
+
+
+def measured(rows, plan, dtype):
+    """Independent float64 measurements of the plans, on the problems as the planner saw them."""
+    if not isinstance(rows, dict):
+        rows = {k: np.array([r[k] for r in rows]) for k in FIELDS}
+    seen = {k: np.asarray(np.asarray(rows[k], dtype), np.float64) for k in FIELDS}
+    return verify.check_plans(seen, np.asarray(plan.coeffs))
+
+
+def assert_all_outputs_finite(plan):
+    for name, x in plan._asdict().items():
+        assert np.all(np.isfinite(np.asarray(x, np.float64))), name
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input: a clear error naming field and first index, raised before compilation
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    """Fail the test if the planner's compiled function is reached (validation must come first)."""
+
+    def boom(*args, **kwargs):
+        raise AssertionError("the compiled planner was called on invalid input")
+
+    monkeypatch.setattr(jaxqpso._segment, "_plan_flat", boom)
+    monkeypatch.setattr(jaxqpso._path, "plan_segments", boom)
+
+
+def table1_batch(n=5, **overrides):
+    fields = {k: np.full(n, v) for k, v in TABLE1.items()}
+    fields.update({k: np.asarray(v) for k, v in overrides.items()})
+    return SegmentProblem(**fields)
+
+
+def with_value(field, index, value, n=5):
+    x = np.full(n, TABLE1[field])
+    x[index] = value
+    return table1_batch(n, **{field: x})
+
+
+BAD_VALUES = [
+    *[(f, np.nan) for f in FIELDS],
+    *[(f, np.inf) for f in ("p0", "v1", "duration", "jmax")],
+    *[(f, -np.inf) for f in ("a0", "p1")],
+    *[(f, v) for f in ("duration", "vmax", "amax", "jmax") for v in (0.0, -1.0)],
+    ("v0", 800.5), ("v1", -801.0), ("a0", 401.0), ("a1", -400.5), ("p0", 1e39),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("field", "value"), BAD_VALUES)
+def test_bad_values_name_field_and_first_index_before_compiling(no_compile, field, value):
+    problem = with_value(field, [2, 4], value)
+    with pytest.raises(ValueError, match=rf"SegmentProblem\.{field}\[2\]") as err:
+        plan_segments(problem, key=jax.random.key(0))
+    assert isinstance(err.value, InvalidInputError)
+    assert (err.value.field, err.value.index) == (field, (2,))
+
+
+def test_first_index_in_a_2d_batch_is_named(no_compile):
+    jmax = np.full((3, 4), 200.0)
+    jmax[1, 2] = jmax[2, 0] = -5.0
+    with pytest.raises(InvalidInputError, match=r"jmax\[1, 2\]: jmax = -5 must be > 0"):
+        plan_segments(table1_batch(1, jmax=jmax), key=jax.random.key(0))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (dict(amax=np.full(4, 400.0)), r"\(3,\) \(p0\) and \(4,\) \(amax\) do not broadcast"),
+        (dict(vmax=np.array([1 + 0j, 1, 1])), r"vmax: dtype complex"),
+        (dict(p1=np.array([True, False, True])), r"p1: dtype boolean"),
+        (dict(duration=np.array(["6", "6", "6"])), r"duration: dtype <U1"),
+        (dict(a0=np.zeros(0)), r"p0, a0: shapes \(3,\) \(p0\) and \(0,\) \(a0\) do not"),
+        (dict(n=0), r"SegmentProblem\.p0: the batch is empty"),
+        (dict(n=0, v0=np.zeros((2, 0))), r"the batch is empty"),
+    ],
+)
+def test_shapes_dtypes_and_empty_batches_are_rejected(no_compile, overrides, match):
+    overrides = dict(overrides)
+    with pytest.raises(InvalidInputError, match=match):
+        plan_segments(table1_batch(overrides.pop("n", 3), **overrides), key=jax.random.key(0))
+
+
+PATH_T = np.array([0.0, 1.0, 2.0, 3.0])
+PATH_Q = np.stack([np.sin(PATH_T), 0.5 * PATH_T], axis=1)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(times=np.array([0.0, 1.0, 1.0, 3.0])), r"times\[2\]: times must be strictly incr"),
+        (dict(times=np.array([0.0, 2.0, 1.0, 3.0])), r"times\[2\]: times must be strictly incr"),
+        (dict(times=np.array([0.0, 1.0, np.nan, 3.0])), r"times\[2\]: value is nan"),
+        (dict(positions=np.where(PATH_Q == PATH_Q[3, 1], np.inf, PATH_Q)), r"positions\[3, 1\]"),
+        (dict(positions=PATH_Q[:3]), r"positions: has 3 rows but times has 4"),
+        (dict(vmax=np.array([5.0, 0.0])), r"vmax\[1\]: vmax = 0 must be > 0"),
+        (dict(jmax=np.array([5.0, 5.0, 5.0])), r"jmax: must be a scalar or have shape \(2,\)"),
+        (dict(velocities=np.full((4, 2), 6.0)), r"velocities\[0, 0\]: \|v\| = 6 exceeds vmax"),
+    ],
+)
+def test_plan_path_bad_input_names_field_and_index(no_compile, kwargs, match):
+    args = dict(times=PATH_T, positions=PATH_Q, vmax=5.0, amax=5.0, jmax=20.0)
+    args.update(kwargs)
+    times, positions = args.pop("times"), args.pop("positions")
+    with pytest.raises(InvalidInputError, match=match):
+        plan_path(times, positions, key=jax.random.key(0), **args)
+
+
+def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free():
+    """Under jax.jit values cannot be checked: invalid rows give feasible=False, zero coeffs and
+    an infinite violation; no output is NaN, and the valid rows are those planned outside jit."""
+    rows = [dict(TABLE1) for _ in range(8)]
+    rows[1]["v0"] = np.nan
+    rows[2]["duration"] = -6.0
+    rows[3]["jmax"] = 0.0
+    rows[4]["a1"] = 1e3  # |a1| > amax
+    rows[5]["p1"] = np.inf
+    rows[6]["vmax"] = -800.0
+    problem = problem_of(rows)
+    plan = host(jax.jit(lambda p, k: plan_segments(p, key=k))(problem, jax.random.key(0)))
+    for name, x in plan._asdict().items():
+        assert not np.isnan(np.asarray(x, np.float64)).any(), name
+    assert plan.feasible.tolist() == [True] + [False] * 6 + [True]
+    assert np.all(plan.coeffs[1:7] == 0) and np.all(np.isinf(plan.max_violation[1:7]))
+    assert np.all(np.isfinite(plan.coeffs))
+    # Row independence: an invalid neighbour changes nothing in a valid row (same index, key).
+    clean = host(plan_segments(problem_of([TABLE1] * 8), key=jax.random.key(0)))
+    np.testing.assert_allclose(plan.coeffs[[0, 7]], clean.coeffs[[0, 7]], rtol=1e-5, atol=1e-3)
+    valid = plan._replace(coeffs=plan.coeffs[[0, 7]])
+    meas = measured([rows[0], rows[7]], valid, np.float32)
+    assert np.all(meas["violation"] <= verify.VIOLATION_TOL["float32"])
+
+
+# --------------------------------------------------------------------------------------------
+# Valid but infeasible problems: feasible=False, the least violation, finite outputs
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_too_short_durations_give_the_least_violation(dtype, request):
+    """Durations 0.5 x ruckig's time-optimal one have no trajectory meeting the limits. The
+    planner's max_violation must not be below the exact least violation of its own model
+    (hull_lp, degree 8, 4 subdivisions: the defaults) by more than rounding (1e-6 relative,
+    1e-5 in float32), and must be within 1e-3 relative above it (measured: at most 4e-5)."""
+    if dtype == "float64":
+        request.getfixturevalue("x64")
+    ps = reference.random_problems(3, 8)
+    rows = {k: np.asarray(ps[k]) for k in FIELDS}
+    rows["duration"] = 0.5 * ps.t_opt
+    plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0)))
+    assert_all_outputs_finite(plan)
+    assert not plan.feasible.any()
+    seen = {k: np.asarray(np.asarray(rows[k], dtype), np.float64) for k in FIELDS}
+    least = np.array(
+        [reference.hull_lp({k: seen[k][i] for k in FIELDS}, 8, 4).max_violation for i in range(8)]
+    )
+    assert np.all(least > 0.5)  # the case is what it claims: far from feasible
+    rtol = 1e-5 if dtype == "float32" else 1e-6
+    assert np.all(plan.max_violation >= least * (1 - rtol))
+    assert np.all(plan.max_violation <= least * (1 + 1e-3))
+    # The reported violation is an upper bound on the continuous-time one (dense check).
+    meas = measured(rows, plan, dtype)
+    assert np.all(1 + meas["violation"] <= (1 + plan.max_violation) * (1 + rtol))
+    assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL[dtype])
+
+
+# --------------------------------------------------------------------------------------------
+# Extreme but valid values
+# --------------------------------------------------------------------------------------------
+
+
+def scaled(problem, length, time):
+    """The same motion in other units: positions x length, times x time."""
+    power = dict(p0=0, p1=0, v0=1, v1=1, vmax=1, a0=2, a1=2, amax=2, jmax=3)
+    out = {k: v * length / time ** power[k] for k, v in problem.items() if k != "duration"}
+    return dict(out, duration=problem["duration"] * time)
+
+
+_UNIT = dict(p0=0.0, v0=0.0, a0=0.0, p1=0.0, v1=0.0, a1=0.0, duration=2.0, vmax=1.0, amax=1.0,
+             jmax=1.0)  # fmt: skip
+# (name, problem, feasible in the model); feasibility checked against hull_lp in the test.
+EXTREME = [
+    *[
+        (f"table1 L={length:g} T={time:g}", scaled(TABLE1, length, time), True)
+        for length in (1e-6, 1e6)
+        for time in (1e-3, 1.0, 1e3)
+    ],
+    ("zero move at rest", dict(_UNIT), True),
+    ("zero move out and back", dict(_UNIT, v0=0.5, v1=-0.5, duration=4.0), True),
+    ("v0 = vmax", dict(_UNIT, v0=1.0, p1=2.5, duration=4.0), True),
+    ("a0 = amax", dict(_UNIT, a0=1.0, p1=1.0, duration=4.0), True),
+    ("v0 = -vmax, a0 = amax", dict(_UNIT, v0=-1.0, a0=1.0, p1=-1.0, duration=4.0), True),
+    ("cruise at vmax", dict(_UNIT, v0=1.0, v1=1.0, p1=2.0), True),
+    # v(t) > vmax right after t = 0 for every trajectory: valid input, never feasible.
+    ("v0 = vmax, a0 = amax", dict(_UNIT, v0=1.0, a0=1.0, p1=3.0, duration=4.0), False),
+    (
+        "v = vmax, a = -amax, +amax",
+        dict(_UNIT, v0=1.0, v1=1.0, a0=-1.0, a1=1.0, p1=6.0, duration=8.0),
+        False,
+    ),  # fmt: skip
+]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_extreme_but_valid_values(dtype, request):
+    if dtype == "float64":
+        request.getfixturevalue("x64")
+    rows = [p for _, p, _ in EXTREME]
+    expect = np.array([f for _, _, f in EXTREME])
+    lp = [reference.hull_lp(p, 8, 4) for p in rows]
+    assert [s.status == "optimal" for s in lp] == expect.tolist()  # the cases are as labelled
+    plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0)))
+    assert_all_outputs_finite(plan)
+    assert plan.feasible.tolist() == expect.tolist(), [n for n, *_ in EXTREME]
+    meas = measured(rows, plan, dtype)
+    assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL[dtype])
+    assert np.all(meas["violation"][expect] <= verify.VIOLATION_TOL[dtype])
+    # Infeasible cases: within 1 % above the exact least violation (measured: 3e-3 for the
+    # last case, whose optimum has many active rows).
+    least = np.array([s.max_violation for s in lp])[~expect]
+    assert np.all(plan.max_violation[~expect] >= least * (1 - 1e-5))
+    assert np.all(plan.max_violation[~expect] <= least * (1 + 1e-2))
+    # The scaled Table 1 cases are one motion in six unit systems: the same peak relative to
+    # amax (the planner normalises every segment; 1e-3 covers differences of the swarm's path).
+    ratio = plan.peak_acceleration[:6] / np.array([p["amax"] for p in rows[:6]])
+    np.testing.assert_allclose(ratio, 350.0 / 400.0, rtol=1e-3)
+    assert plan.peak_acceleration[6] <= 1e-6  # zero move at rest: a = 0
+
+
+# --------------------------------------------------------------------------------------------
+# Verification at scale
+# --------------------------------------------------------------------------------------------
+
+
+def test_random_verification_at_scale():
+    """CI_COUNT random problems (half feasible by construction, half stress cases), planned at
+    the default settings in chunks of CI_CHUNK (one compiled shape, index_offset), every plan
+    checked by the independent float64 evaluator: no NaN or infinity, no feasible=True plan
+    beyond 1e-5 relative violation, boundary conditions within 1e-5, max_violation an upper
+    bound of the measured violation. Also: at least 90 % of the problems that have a
+    jerk-limited trajectory (durations 1.0-3.0 x the time-optimal one) are feasible in the
+    model, so that most claims are exercised."""
+    key = jax.random.key(20240607)
+    total = None
+    feasible_long, count_long = 0, 0
+    for c, offset in enumerate(range(0, CI_COUNT, CI_CHUNK)):
+        fields = verify.mixed_problems(1000 + c, CI_CHUNK)
+        plan = verify.plan_chunk(fields, key, offset, jnp.float32)
+        total = verify.merge(total, verify.verdict(fields, plan, "float32", offset))
+        from_ruckig = np.arange(CI_CHUNK) < CI_CHUNK // 2
+        feasible_long += int(plan.feasible[from_ruckig].sum())
+        count_long += int(from_ruckig.sum())
+    report = {k: v for k, v in total.items() if k != "failures"}
+    assert total["count"] == CI_COUNT
+    assert total["non_finite"] == 0, total["failures"]
+    assert total["feasible_violating"] == 0, total["failures"]
+    assert total["boundary_failures"] == 0, total["failures"]
+    assert total["bound_failures"] == 0, total["failures"]
+    assert total["feasible"] >= 0.5 * CI_COUNT, report  # the check has many claims to test
+    assert feasible_long >= 0.9 * count_long, report
+
+
+# --------------------------------------------------------------------------------------------
+# Determinism
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
+    """Segment i's plan is bit for bit the same in a batch of 1, 37 or 1000, in a chunk planned
+    with index_offset, and in a second call; the batch of 283 sits in the range (255-300 rows)
+    where XLA:CPU once miscompiled a reduction."""
+    if dtype == "float64":
+        request.getfixturevalue("x64")
+    fields = verify.mixed_problems(7, 1000)
+    problem = problem_of(fields, dtype)
+    key = jax.random.key(11)
+
+    def rows(a, b):
+        return SegmentProblem(*(f[a:b] for f in problem))
+
+    full = host(plan_segments(problem, key=key))
+    again = host(plan_segments(problem, key=key))
+    for x, y in zip(full, again, strict=True):
+        np.testing.assert_array_equal(x, y)
+    for start, size in ((0, 1), (500, 1), (0, 37), (900, 37), (100, 283)):
+        part = host(plan_segments(rows(start, start + size), key=key, index_offset=start))
+        for name, x in part._asdict().items():
+            np.testing.assert_array_equal(x, getattr(full, name)[start : start + size], name)
+    other = host(plan_segments(rows(0, 37), key=jax.random.key(12)))
+    assert not np.array_equal(other.coeffs, full.coeffs[:37])  # the key matters
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="reference.random_problems retries only on ValueError, but ruckig raises "
+    "ruckig.RuckigError (an Exception) on about 1 problem in 1000; remove this marker with the fix",
+)
+def test_random_problems_does_not_raise_on_a_ruckig_error():
+    ps = reference.random_problems(7, 300)
+    assert ps["duration"].shape == (300,)
