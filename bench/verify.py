@@ -300,6 +300,41 @@ def passed(v: dict) -> bool:
             and v["bound_failures"] == 0)  # fmt: skip
 
 
+def write(total, args, dtype_name, compile_s, plan_s, check_s, gen_s, start, complete):
+    """Write the result so far (after every chunk, so that a stopped run leaves its count)."""
+    import jax
+
+    import jaxqpso
+
+    total.update(
+        passed=passed(total),
+        complete=complete,
+        requested_count=args.count,
+        dtype=dtype_name,
+        seed=args.seed,
+        chunk=args.chunk,
+        settings="plan_segments defaults",
+        violation_tolerance=VIOLATION_TOL[dtype_name],
+        boundary_tolerance=BOUNDARY_TOL[dtype_name],
+        seconds_first_chunk_with_compile=compile_s,
+        seconds_planning_other_chunks=plan_s,
+        seconds_checking=check_s,
+        seconds_generating=gen_s,
+        seconds_total=time.perf_counter() - start,
+        device=str(jax.devices()[0]),
+        jax_version=jax.__version__,
+        jaxqpso_version=jaxqpso.__version__,
+        numpy_version=np.__version__,
+        python=platform.python_version(),
+    )
+    default = Path(__file__).parent / f"results/verify_{dtype_name}.json"
+    out = Path(args.out) if args.out else default
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(total, indent=1) + "\n")
+    tmp.replace(out)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--count", type=int, default=1_000_000)
@@ -313,7 +348,6 @@ def main(argv=None):
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    import jaxqpso
 
     dtype_name = "float64" if args.x64 else "float32"
     key = jax.random.key(args.seed)
@@ -346,30 +380,8 @@ def main(argv=None):
             f"max bc {total['max_boundary_error']:.2e}  plan {t2 - t1:.1f}s check {t3 - t2:.1f}s",
             flush=True,
         )
-    total.update(
-        passed=passed(total),
-        dtype=dtype_name,
-        seed=args.seed,
-        chunk=args.chunk,
-        settings="plan_segments defaults",
-        violation_tolerance=VIOLATION_TOL[dtype_name],
-        boundary_tolerance=BOUNDARY_TOL[dtype_name],
-        seconds_first_chunk_with_compile=compile_s,
-        seconds_planning_other_chunks=plan_s,
-        seconds_checking=check_s,
-        seconds_generating=gen_s,
-        seconds_total=time.perf_counter() - start,
-        device=str(jax.devices()[0]),
-        jax_version=jax.__version__,
-        jaxqpso_version=jaxqpso.__version__,
-        numpy_version=np.__version__,
-        python=platform.python_version(),
-    )
-    out = (
-        Path(args.out) if args.out else Path(__file__).parent / f"results/verify_{dtype_name}.json"
-    )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(total, indent=1) + "\n")
+        write(total, args, dtype_name, compile_s, plan_s, check_s, gen_s, start,
+              complete=offset + size >= args.count)  # fmt: skip
     print(json.dumps({k: v for k, v in total.items() if k != "failures"}, indent=1))
     return 0 if total["passed"] else 1
 

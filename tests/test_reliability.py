@@ -286,6 +286,39 @@ def test_extreme_but_valid_values(dtype, request):
 # --------------------------------------------------------------------------------------------
 
 
+def test_independent_checker_finds_violations_and_boundary_errors():
+    """The checker used below is not vacuous: it measures a known continuous maximum between
+    grid points to 1e-12, and flags a plan claimed feasible that exceeds amax by 1e-4 and a plan
+    whose end position is off by 1e-4 of the scale."""
+    # a(tau) = 1 - 4 (tau - 0.3001)^2 on [0, 1]: max |a| is exactly 1, at tau = 0.3001 (off-grid).
+    poly = np.polynomial.Polynomial([1 - 4 * 0.3001**2, 8 * 0.3001, -4.0])
+    # Bernstein coefficients of a quadratic c0 + c1 x + c2 x^2: c0, c0 + c1/2, c0 + c1 + c2.
+    c0, c1, c2 = poly.coef
+    bern = np.array([[c0, c0 + c1 / 2, c0 + c1 + c2]])
+    assert abs(verify.continuous_max_abs(bern)[0] - 1.0) <= 1e-12
+    rows = {k: np.array([TABLE1[k]] * 3) for k in FIELDS}
+    lp = reference.hull_lp(TABLE1, 8, 4)
+    coeffs = np.stack([lp.coeffs] * 3)
+    peak = verify.continuous_max_abs(coeffs[:1])[0]
+    coeffs[1] *= (1 + 1e-4) * TABLE1["amax"] / peak  # max |a| now 1e-4 above amax
+    plan = jaxqpso.SegmentPlan(
+        coeffs=coeffs,
+        peak_acceleration=np.full(3, peak),
+        peak_bound=np.full(3, peak),
+        max_violation=np.zeros(3),
+        feasible=np.ones(3, bool),
+        objective=np.full(3, peak),
+        history=np.zeros((3, 1)),
+        history_violation=np.zeros((3, 1)),
+    )
+    v = verify.verdict(rows, plan, "float64")
+    assert v["feasible_violating"] == 1 and v["failures"][0]["index"] == 1
+    scale = max(abs(TABLE1["p0"]), abs(TABLE1["p1"]), TABLE1["amax"] * TABLE1["duration"] ** 2)
+    rows["p1"][2] += 1e-4 * scale
+    v = verify.verdict(rows, plan._replace(coeffs=np.stack([lp.coeffs] * 3)), "float64")
+    assert v["boundary_failures"] == 1 and v["feasible_violating"] == 0
+
+
 def test_random_verification_at_scale():
     """CI_COUNT random problems (half feasible by construction, half stress cases), planned at
     the default settings in chunks of CI_CHUNK (one compiled shape, index_offset), every plan
