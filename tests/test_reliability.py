@@ -386,3 +386,23 @@ def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
 def test_random_problems_does_not_raise_on_a_ruckig_error():
     ps = reference.random_problems(7, 300)
     assert ps["duration"].shape == (300,)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="_bernstein.max_abs polishes only the largest grid sample; with two near-equal peaks "
+    "it polishes the wrong one (here 91.0928 instead of 91.0973, 5e-5 relative, against the "
+    "documented 1e-6 in float64); remove this marker with the fix",
+)
+def test_max_abs_finds_the_larger_of_two_near_equal_peaks(x64):
+    """A planned (infeasible) segment's acceleration from the float64 verification: peaks at
+    tau = 0.146 (91.09727) and tau = 0.844 (91.0869), whose grid samples rank them the other way.
+    The reference maximum is from 200,001 dense points and the golden-section search."""
+    c = np.array([0.0, 165.2474096183488, 164.88447736266278, -121.42626787088187,
+                  -123.79035928311328, 320.37731489579147, -268.47498019242835,
+                  -146.95762007499798, 18.44207410945258])  # fmt: skip
+    dense = np.abs(verify._basis(8, np.linspace(0.0, 1.0, 200_001)) @ c).max()
+    golden = verify.continuous_max_abs(c[None, :])[0]
+    assert golden >= dense and abs(golden - 91.0972656) <= 1e-6
+    got = float(jaxqpso._bernstein.max_abs(jnp.asarray(c[None, :]))[0])
+    assert abs(got - golden) <= 1e-6 * golden
