@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxqpso import _bernstein as bz
 from jaxqpso._problem import SegmentProblem
-from jaxqpso._refine import Refinement, refine_peak
+from jaxqpso._refine import Refinement, refine_peak_batch
 from jaxqpso._swarm_common import deb_better
 
 OBJECTIVES = ("peak_acceleration", "peak_jerk", "acceleration_squared", "jerk_squared")
@@ -157,21 +157,7 @@ def _objective_parts(objective, n: int, pieces: int):
     raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, got {objective!r}")
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=(
-        "degree",
-        "objective",
-        "num_particles",
-        "num_iters",
-        "subdivisions",
-        "method",
-        "tie_break",
-        "refine",
-        "options",
-    ),
-)
-def _plan_flat(
+def _plan_tile(
     problems: SegmentProblem,
     key: jax.Array,
     index_offset: jax.Array,
@@ -274,6 +260,67 @@ def _plan_flat(
     return _sanitised(plan, _valid_rows(problems))
 
 
+_STATIC = (
+    "degree",
+    "objective",
+    "num_particles",
+    "num_iters",
+    "subdivisions",
+    "method",
+    "tie_break",
+    "refine",
+    "options",
+)
+
+
+@functools.partial(jax.jit, static_argnames=("tile", *_STATIC))
+def _plan_flat(
+    problems: SegmentProblem, key, index_offset, objective_data, *, tile: int, **static
+) -> SegmentPlan:
+    """Plan (B,) segments, B a multiple of `tile`, as a sequence of fixed-size tiles.
+
+    Every tile runs the same compiled programme on `tile` segments, so a segment's plan depends
+    only on its problem, the key and its index: XLA chooses how to vectorise a reduction from the
+    shapes, and a batch-dependent choice would change the rounding. Tiles also keep the working
+    set of the swarm and the refinement in cache.
+    """
+    batch = problems.duration.shape[0]
+    count = batch // tile
+
+    def split(x):
+        return jnp.reshape(x, (count, tile) + jnp.shape(x)[1:])
+
+    offsets = index_offset + jnp.arange(count, dtype=jnp.uint32) * jnp.uint32(tile)
+
+    def one(xs):
+        prob, data, offset = xs
+        return _plan_tile(prob, key, offset, data, **static)
+
+    xs = (jax.tree_util.tree_map(split, problems), jax.tree_util.tree_map(split, objective_data))
+    plans = jax.lax.map(one, (*xs, offsets))
+    return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
+
+
+def padded_size(batch: int, tile: int) -> int:
+    """The batch a planner call pads `batch` segments to: whole tiles, in few distinct sizes.
+
+    The number of tiles is rounded up to m * 2**k with m < 8 (at most 1/8 extra work), so the
+    number of distinct compiled programmes grows with the logarithm of the batch size only.
+    """
+    count = max(1, -(-batch // tile))
+    shift = max(0, count.bit_length() - 3)
+    return -(-count // (1 << shift)) * (1 << shift) * tile
+
+
+def _pad_rows(x, size: int):
+    """x with its first row repeated up to `size` rows (padding rows are valid, then dropped)."""
+    x = jnp.asarray(x)
+    extra = size - x.shape[0]
+    if extra == 0:
+        return x
+    return jnp.concatenate([x, jnp.broadcast_to(x[:1], (extra,) + x.shape[1:])], axis=0)
+
+
 def _valid_rows(p: SegmentProblem) -> jax.Array:
     """(B,) rows whose data are finite, with positive duration and limits, boundary within limits.
 
@@ -310,7 +357,6 @@ def _sanitised(plan: SegmentPlan, valid: jax.Array) -> SegmentPlan:
 
 def _refined(z, model, problems, data, fitness, lay, objective, tie_break, settings):
     """Barrier refinement of each swarm's best (`_refine`), kept where Deb's rules prefer it."""
-    dtype = z.dtype
     null_hull = lay.rows @ lay.null
     which = 0 if objective == "peak_acceleration" else 2
     objective_rows = lay.kind == which
@@ -320,13 +366,11 @@ def _refined(z, model, problems, data, fitness, lay, objective, tie_break, setti
         deriv = bz.derivative_matrix(n)
         gram = deriv.T @ bz.gram_matrix(n - 1) @ deriv
     # Tie-break of the refinement: w * b'Gb with b = bp + N z, i.e. z'(N'GN)z + 2 (N'G bp).z.
-    quad = jnp.asarray(2.0 * tie_break * (lay.null.T @ gram @ lay.null), dtype)
+    quad = 2.0 * tie_break * (lay.null.T @ gram @ lay.null)
     lin = 2.0 * tie_break * bz._matvec(lay.null.T @ gram, model.bp)
-
-    def one(z0, h0, inv_limit, lin_i):
-        return refine_peak(z0, h0, null_hull, inv_limit, objective_rows, quad, lin_i, settings)
-
-    z_ref = jax.vmap(one)(z, model.h0, model.inv_limit, lin)
+    z_ref = refine_peak_batch(
+        z, model.h0, null_hull, model.inv_limit, objective_rows, quad, lin, settings
+    )
     args = (model, problems, data)
     f_s, v_s = jax.vmap(fitness)(z, args)
     f_r, v_r = jax.vmap(fitness)(z_ref, args)
@@ -349,6 +393,7 @@ def plan_segments(
     index_offset: int = 0,
     objective_data: Any = None,
     check: bool = True,
+    tile: int = 512,
     **options,
 ) -> SegmentPlan:
     """Plan a batch of segments in one compiled call (paper, Eq. 36-44, solved by IQPSO).
@@ -383,6 +428,12 @@ def plan_segments(
       index_offset: index of the first segment, for chunked planning.
       objective_data: optional pytree with leading axes (*batch,) passed to a callable objective.
       check: validate concrete inputs first (`ValueError` naming field and index).
+      tile: segments per compiled tile (static). The batch is padded to whole tiles (at most
+        1/8 extra beyond the last tile) and planned tile after tile, so plans are bitwise
+        the same in any batch size, chunking (`plan_segments_chunked`) or sharding: inputs
+        whose arrays carry a `NamedSharding` over the batch axis are planned where they lie and
+        the outputs keep that sharding. Larger tiles amortise per-operation overhead; smaller
+        ones cut the padding of small batches.
       **options: passed to the swarm method (see `jaxqpso.iqpso`).
 
     Returns:
@@ -399,6 +450,9 @@ def plan_segments(
         raise ValueError(f"degree must be >= 3, got {degree}")
     if subdivisions < 1:
         raise ValueError(f"subdivisions must be >= 1, got {subdivisions}")
+    from jaxqpso import _chunked
+
+    sharding = _chunked.batch_sharding(SegmentProblem(*problems))
     if check:
         from jaxqpso._validate import check_segment_problem
 
@@ -409,11 +463,7 @@ def plan_segments(
     data = jax.tree_util.tree_map(
         lambda x: jnp.reshape(x, (-1,) + jnp.shape(x)[len(batch) :]), objective_data
     )
-    plan = _plan_flat(
-        flat,
-        key,
-        jnp.asarray(index_offset, jnp.uint32),
-        data,
+    static = dict(
         degree=degree,
         objective=objective,
         num_particles=num_particles,
@@ -424,4 +474,22 @@ def plan_segments(
         refine=(Refinement() if refine is True else (refine or None)),
         options=tuple(sorted(options.items())),
     )
+    if sharding is not None and len(batch) == 1:
+        plan = _chunked.plan_sharded(flat, key, index_offset, data, sharding, tile=tile, **static)
+    else:
+        plan = plan_flat(flat, key, index_offset, data, tile=tile, **static)
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), plan)
+
+
+def plan_flat(problems, key, index_offset, data, *, tile: int, **static) -> SegmentPlan:
+    """Plan (B,) segments on one device: pad to whole tiles (`padded_size`), plan, drop the pads."""
+    if not (isinstance(tile, int) and tile >= 1):
+        raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
+    count = problems.duration.shape[0]
+    size = padded_size(count, tile)
+    padded = SegmentProblem(*(_pad_rows(f, size) for f in problems))
+    data = jax.tree_util.tree_map(lambda x: _pad_rows(x, size), data)
+    plan = _plan_flat(padded, key, jnp.asarray(index_offset, jnp.uint32), data, tile=tile, **static)
+    if size == count:
+        return plan
+    return jax.tree_util.tree_map(lambda x: x[:count], plan)
