@@ -4,6 +4,7 @@ The public API is what this module re-exports; everything else lives in private 
 """
 
 from jaxqpso._bernstein import evaluate, quintic_coeffs
+from jaxqpso._chunked import plan_segments_chunked
 from jaxqpso._io import (
     InputFileError,
     PlanWriter,
@@ -67,6 +68,7 @@ __all__ = [
     "minimize",
     "plan_path",
     "plan_segments",
+    "plan_segments_chunked",
     "pose_error",
     "pso",
     "qpso",
