@@ -157,6 +157,8 @@ def _matvec(m: np.ndarray, x: jax.Array) -> jax.Array:
     # reduction at some batch sizes (255..300 rows seen), so the sum is unrolled into adds.
     m = _const(m, x.dtype)
     lift = (1,) * (x.ndim - 1)
+    if m.shape[1] == 0:
+        return jnp.zeros(x.shape[:-1] + m.shape[:1], x.dtype)
     out = m[:, 0].reshape(lift + m.shape[:1]) * x[..., 0:1]
     for k in range(1, m.shape[1]):
         out = out + m[:, k].reshape(lift + m.shape[:1]) * x[..., k : k + 1]

@@ -230,9 +230,15 @@ def _plan_tile(
             **dict(options),
         )
 
-    res = jax.vmap(solve)(keys, model, problems, objective_data)
+    if d == 0:
+        # Degree 3: the boundary conditions fix the quintic; there is nothing to search.
+        res = _fixed_result(
+            fitness, jnp.zeros((batch, 0), dtype), (model, problems, objective_data), num_iters
+        )
+    else:
+        res = jax.vmap(solve)(keys, model, problems, objective_data)
     z = res.x
-    if refine is not None and objective in ("peak_acceleration", "peak_jerk"):
+    if d > 0 and refine is not None and objective in ("peak_acceleration", "peak_jerk"):
         z = _refined(z, model, problems, objective_data, fitness, lay, objective, tie_break, refine)
     b = model.bp + bz._matvec(lay.null, z)
     coeffs = b * model.scale[:, None]
@@ -319,6 +325,24 @@ def _pad_rows(x, size: int):
     if extra == 0:
         return x
     return jnp.concatenate([x, jnp.broadcast_to(x[:1], (extra,) + x.shape[1:])], axis=0)
+
+
+def _fixed_result(fitness, z, args, num_iters):
+    """The swarm's result for a search space of dimension 0 (a single trajectory)."""
+    from jaxqpso._minimize import OptimizeResult
+
+    f, v = jax.vmap(fitness)(z, args)
+    hist = jnp.broadcast_to(f[:, None], (f.shape[0], num_iters))
+    hist_v = jnp.broadcast_to(v[:, None], (v.shape[0], num_iters))
+    return OptimizeResult(
+        x=z,
+        fun=f,
+        violation=v,
+        feasible=v <= 0,
+        history=hist,
+        history_violation=hist_v,
+        num_evaluations=jnp.ones(f.shape, jnp.int32),
+    )
 
 
 def _valid_rows(p: SegmentProblem) -> jax.Array:

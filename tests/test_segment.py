@@ -228,3 +228,20 @@ def test_ten_thousand_segments_in_one_call():
     assert plan.coeffs.shape == (10_000, DEGREE + 1)
     assert np.all(np.isfinite(np.asarray(plan.coeffs)))
     assert np.asarray(plan.feasible).mean() > 0.9
+
+
+def test_degree_three_is_the_quintic(x64):
+    # n = 3 leaves no free coefficient: the plan is the unique quintic, certified like any other.
+    from jaxqpso import quintic_coeffs
+
+    prob = SegmentProblem(0.0, 0.0, 0.0, jnp.array([1.0, 50.0]), 0.0, 0.0, 2.0, 10.0, 10.0, 100.0)
+    plan = plan_segments(prob, key=jax.random.key(0), degree=3, num_iters=4, tile=8)
+    np.testing.assert_allclose(
+        np.asarray(plan.coeffs),
+        np.asarray(quintic_coeffs(prob.broadcast())),
+        rtol=1e-12,
+        atol=1e-12,
+    )
+    # 1 unit in 2 s is easy; 50 units needs v = 46.9 > vmax = 10.
+    assert np.asarray(plan.feasible).tolist() == [True, False]
+    assert plan.history.shape == (2, 4)
