@@ -342,6 +342,11 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--x64", action="store_true", help="plan in float64")
     parser.add_argument("--out", default=None, help="result file (default bench/results/...)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a stopped run from its result file (same seed, chunk and dtype)",
+    )
     args = parser.parse_args(argv)
 
     import jax
@@ -354,7 +359,26 @@ def main(argv=None):
     total, plan_s, check_s, gen_s = None, 0.0, 0.0, 0.0
     compile_s = None
     start = time.perf_counter()
+    first = 0
+    default = Path(__file__).parent / f"results/verify_{dtype_name}.json"
+    if args.resume and (Path(args.out) if args.out else default).exists():
+        total = json.loads((Path(args.out) if args.out else default).read_text())
+        same = (total["seed"], total["chunk"], total["dtype"]) == (
+            args.seed,
+            args.chunk,
+            dtype_name,
+        )
+        if not same or total["count"] % args.chunk:
+            raise SystemExit("--resume: the result file is of another run (seed, chunk or dtype)")
+        first = total["count"]
+        # A resumed run compiles again: that time counts as planning of its first chunk.
+        plan_s = total["seconds_planning_other_chunks"]
+        check_s, gen_s = total["seconds_checking"], total["seconds_generating"]
+        compile_s = total["seconds_first_chunk_with_compile"]
+        start -= total["seconds_total"]
     for c, offset in enumerate(range(0, args.count, args.chunk)):
+        if offset < first:
+            continue
         size = min(args.chunk, args.count - offset)
         t0 = time.perf_counter()
         # Each chunk has its own problem seed; the plan key is shared, with index_offset.
