@@ -304,36 +304,42 @@ def quintic_coeffs(problems: SegmentProblem, dtype=None) -> jax.Array:
     return particular_coeffs(problems, 3, dtype)
 
 
-def max_abs(c: jax.Array, num_grid: int = 129, newton_steps: int = 4) -> jax.Array:
+def max_abs(
+    c: jax.Array, num_grid: int = 129, newton_steps: int = 4, candidates: int = 3
+) -> jax.Array:
     """Continuous-time max over tau in [0, 1] of |sum_k c_k b_k^m(tau)|: (*batch,).
 
-    A uniform grid of `num_grid` points brackets the largest extremum, which Newton's method on
-    the derivative then locates to rounding error, kept inside the bracketing grid cell. The
-    endpoints are grid points, so extrema at the boundary are exact too. For degree m, extrema
-    are at least ~1 / m**2 apart, so 129 points separate them for the degrees used here (m <= 16).
+    A uniform grid of `num_grid` points brackets the extrema; the `candidates` largest local
+    maxima of |values| on the grid are each located to rounding error by Newton's method on the
+    derivative, kept inside their bracketing grid cells, and the largest result is returned.
+    Polishing several candidates matters when two peaks are nearly equal: the grid can rank them
+    the wrong way round. The endpoints are grid points, so extrema at the boundary are exact.
     """
     m = c.shape[-1] - 1
     dtype = c.dtype
     grid = jnp.linspace(0.0, 1.0, num_grid, dtype=dtype)
-    values = _matvec(_grid_basis(m, num_grid), c)
-    i = jnp.argmax(jnp.abs(values), axis=-1)
-    best = jnp.take_along_axis(jnp.abs(values), i[..., None], axis=-1)[..., 0]
+    values = jnp.abs(_matvec(_grid_basis(m, num_grid), c))
+    best = jnp.max(values, axis=-1)
     if m < 2:
         return best
+    pad = jnp.full(values.shape[:-1] + (1,), -jnp.inf, dtype)
+    padded = jnp.concatenate([pad, values, pad], axis=-1)
+    local = (values >= padded[..., :-2]) & (values >= padded[..., 2:])
+    _, idx = jax.lax.top_k(jnp.where(local, values, -jnp.inf), min(candidates, num_grid))
     h = 1.0 / (num_grid - 1)
-    tau0 = jnp.take(grid, i)
+    tau0 = jnp.take(grid, idx)  # (*batch, candidates)
     lo = jnp.maximum(tau0 - h, 0.0)
     hi = jnp.minimum(tau0 + h, 1.0)
     d1 = _matvec(derivative_matrix(m), c)
     d2 = _matvec(derivative_matrix(m - 1), d1)
 
     def newton(tau, _):
-        g = bernstein_eval(d1, tau[..., None])[..., 0]
-        gg = bernstein_eval(d2, tau[..., None])[..., 0]
+        g = bernstein_eval(d1, tau)
+        gg = bernstein_eval(d2, tau)
         safe = jnp.where(gg == 0, jnp.ones_like(gg), gg)
         step = jnp.where(gg == 0, jnp.zeros_like(g), g / safe)
         return jnp.clip(tau - step, lo, hi), None
 
     tau, _ = jax.lax.scan(newton, tau0, None, length=newton_steps)
-    polished = jnp.abs(bernstein_eval(c, tau[..., None])[..., 0])
+    polished = jnp.max(jnp.abs(bernstein_eval(c, tau)), axis=-1)
     return jnp.maximum(best, polished)

@@ -378,22 +378,11 @@ def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
     assert not np.array_equal(other.coeffs, full.coeffs[:37])  # the key matters
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="reference.random_problems retries only on ValueError, but ruckig raises "
-    "ruckig.RuckigError (an Exception) on about 1 problem in 1000; remove this marker with the fix",
-)
 def test_random_problems_does_not_raise_on_a_ruckig_error():
     ps = reference.random_problems(7, 300)
     assert ps["duration"].shape == (300,)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="_bernstein.max_abs polishes only the largest grid sample; with two near-equal peaks "
-    "it polishes the wrong one (here 91.0928 instead of 91.0973, 5e-5 relative, against the "
-    "documented 1e-6 in float64); remove this marker with the fix",
-)
 def test_max_abs_finds_the_larger_of_two_near_equal_peaks(x64):
     """A planned (infeasible) segment's acceleration from the float64 verification: peaks at
     tau = 0.146 (91.09727) and tau = 0.844 (91.0869), whose grid samples rank them the other way.
