@@ -959,7 +959,8 @@ def random_problems(
             t = factor * t_opt
             if abs(_ruckig_calculate(pr, t).duration - t) > 1e-9 * t:
                 continue
-        except ValueError:
+        except (ValueError, _require_ruckig().RuckigError):
+            # ruckig rejects some drawn states with its own error: draw again.
             continue
         pr["duration"] = t
         rows.append(pr)
