@@ -35,8 +35,7 @@ def evolution_speed(
     """
     num = pbest_fitness.shape[0]
     dtype = pbest_fitness.dtype
-    order = common.deb_order(pbest_fitness, pbest_violation)
-    rank = jnp.zeros((num,), jnp.int32).at[order].set(jnp.arange(num, dtype=jnp.int32))
+    rank = common.deb_rank(pbest_fitness, pbest_violation)
     surrogate = 1 + jnp.asarray(strength, dtype) * rank.astype(dtype) / (num - 1)
     return (1 / surrogate).astype(dtype)
 
@@ -120,9 +119,13 @@ def natural_selection(
     """
     if num_replaced == 0:
         return positions
-    order = common.deb_order(fitness, violation)
-    best, worst = order[:num_replaced], order[::-1][:num_replaced]
-    return positions.at[worst].set(positions[best])
+    rank = common.deb_rank(fitness, violation)
+    num = positions.shape[0]
+    out = positions
+    for k in range(num_replaced):
+        best = common.rows_of_rank(positions, rank, k)
+        out = jnp.where((rank == num - 1 - k)[:, None], best[None, :], out)
+    return out
 
 
 def iqpso(

@@ -91,6 +91,35 @@ def deb_order(fitness: jax.Array, violation: jax.Array) -> jax.Array:
     return jnp.lexsort((secondary, primary)).astype(jnp.int32)
 
 
+def deb_rank(fitness: jax.Array, violation: jax.Array) -> jax.Array:
+    """Rank of each point of a 1-D set under Deb's rules, 0 = best, ties by index, int32 (n,).
+
+    The inverse permutation of `deb_order`, computed without a sort: rank_i counts the points
+    strictly better than i plus the tied points before it, by n elementwise comparisons of the
+    whole set. A swarm is small (n is the number of particles), and under `jax.vmap` over many
+    swarms this is a few fused vector operations where a batched sort is a slow library call.
+    """
+    f, v = _sanitize(fitness, violation)
+    num = f.shape[0]
+    feasible = v <= 0
+    key = jnp.where(feasible, f, v)
+    index = jnp.arange(num)
+    rank = jnp.zeros((num,), jnp.int32)
+    for j in range(num):
+        better = jnp.where(feasible[j] == feasible, key[j] < key, feasible[j])
+        tied = (feasible[j] == feasible) & (key[j] == key)
+        rank = rank + (better | (tied & (index > j))).astype(jnp.int32)
+    return rank
+
+
+def rows_of_rank(x: jax.Array, rank: jax.Array, which: int) -> jax.Array:
+    """The row of x (n, ...) whose rank is `which` (static): a masked sum, no gather."""
+    out = jnp.zeros(x.shape[1:], x.dtype)
+    for j in range(x.shape[0]):
+        out = jnp.where(rank[j] == which, x[j], out)
+    return out
+
+
 # --------------------------------------------------------------------------- evaluation
 
 
@@ -125,7 +154,17 @@ def evaluate(
             )
         return f.astype(dtype), v.astype(dtype)
 
-    return jax.vmap(one)(positions)
+    # The swarm is evaluated as two halves in a two-trip loop rather than one vmap. XLA:CPU
+    # fuses a cheap elementwise objective into every consumer of its result (Deb's
+    # comparisons, the personal-best selects, the ranks) and so recomputes it several times a
+    # step; a loop boundary makes it computed once. A one-trip loop would be simplified away.
+    num = positions.shape[0]
+    half = -(-num // 2)
+    padded = positions
+    if 2 * half > num:  # odd swarm: evaluate the last particle twice, drop the copy
+        padded = jnp.concatenate([positions, positions[-1:]], axis=0)
+    f, v = jax.lax.map(jax.vmap(one), padded.reshape((2, half) + positions.shape[1:]))
+    return f.reshape(-1)[:num], v.reshape(-1)[:num]
 
 
 # --------------------------------------------------------------------------- random numbers
