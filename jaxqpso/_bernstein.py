@@ -165,6 +165,66 @@ def _matvec(m: np.ndarray, x: jax.Array) -> jax.Array:
     return out
 
 
+def affine_rows(m: np.ndarray, x: jax.Array, offset: jax.Array | None = None) -> list[jax.Array]:
+    """Rows of offset + m x as separate arrays: [offset[..., r] + sum_j m[r, j] x[..., j]].
+
+    The hot loops of the planner (the swarm's fitness, the refinement) apply one constant map
+    to a few coordinates per particle and then take maxima or weighted sums over the rows.
+    Written as one scalar expression per row, with the constants inlined and exact zeros
+    skipped, XLA fuses the whole evaluation into a single elementwise loop over the batch and
+    particle axes, vectorised over the batch; a (..., R) array with a reduction over its minor
+    axis R (about 100 rows) runs an order of magnitude slower on CPU. Every row is a fixed
+    sequence of multiplies and adds, so its bits do not depend on the batch size.
+
+    Args:
+      m: (R, k) constant NumPy matrix.
+      x: (..., k) array.
+      offset: optional (..., R) array (broadcast against x's leading axes).
+
+    Returns:
+      R arrays of shape broadcast(x.shape[:-1], offset.shape[:-1]), in x's dtype.
+    """
+    m = np.asarray(m, np.float64)
+    dtype = x.dtype
+    cols = [x[..., j] for j in range(m.shape[1])]
+    out = []
+    for r in range(m.shape[0]):
+        acc = None if offset is None else offset[..., r]
+        for j, x_j in enumerate(cols):
+            if m[r, j] == 0.0:
+                continue
+            term = jnp.asarray(m[r, j], dtype) * x_j
+            acc = term if acc is None else acc + term
+        out.append(jnp.zeros(x.shape[:-1], dtype) if acc is None else acc)
+    return out
+
+
+def quadratic_form(g: np.ndarray, b: list[jax.Array]) -> jax.Array:
+    """b' g b for a constant symmetric (k, k) matrix g and b given as k arrays (rows unrolled)."""
+    g = np.asarray(g, np.float64)
+    dtype = b[0].dtype
+    total = None
+    for i in range(len(b)):
+        row = None
+        for j in range(i, len(b)):
+            w = g[i, j] if i == j else 2.0 * g[i, j]
+            if w == 0.0:
+                continue
+            term = jnp.asarray(w, dtype) * b[j]
+            row = term if row is None else row + term
+        if row is not None:
+            total = b[i] * row if total is None else total + b[i] * row
+    return jnp.zeros_like(b[0]) if total is None else total
+
+
+def running_max(xs: list[jax.Array]) -> jax.Array:
+    """Elementwise maximum of a list of equal-shape arrays, in list order."""
+    out = xs[0]
+    for x in xs[1:]:
+        out = jnp.maximum(out, x)
+    return out
+
+
 def velocity_coeffs(problems: SegmentProblem, coeffs: jax.Array) -> jax.Array:
     """Velocity Bernstein coefficients (degree n + 1), Eq. 42.
 

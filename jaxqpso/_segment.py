@@ -125,35 +125,40 @@ def _normalised_model(problems: SegmentProblem, n: int, pieces: int, dtype) -> _
 
 
 def _objective_parts(objective, n: int, pieces: int):
-    """Fitness of one particle in normalised units and its factor to physical units."""
+    """Fitness of one particle in normalised units and its factor to physical units.
+
+    Returns (primary, to_physical, secondary): primary(a, b) of the rows' absolute values `a`
+    (a list, `_bernstein.affine_rows`) and a thunk `b` giving the coefficients as a list;
+    secondary(b) the tie-break term (None for the integral objectives).
+    """
     lay = _layout(n, pieces)
-    kind = lay.kind
     gram_a = bz.gram_matrix(n)
     deriv = bz.derivative_matrix(n)
     gram_j = deriv.T @ bz.gram_matrix(n - 1) @ deriv
 
-    def quad(g, b):
-        return jnp.sum(b * bz._matvec(g, b), axis=-1)
+    def peak_of(a, which):
+        return bz.running_max([x for x, k in zip(a, lay.kind, strict=True) if k == which])
 
-    def peak_of(h, which):
-        return jnp.max(jnp.where(jnp.asarray(kind == which), jnp.abs(h), 0.0), axis=-1)
+    def rms(g):
+        # max(., 0): rounding must not take the square root of a tiny negative number.
+        return lambda b: jnp.sqrt(jnp.maximum(bz.quadratic_form(g, b()), 0.0))
 
     if objective == "peak_acceleration":
-        return (
-            lambda b, h, m: peak_of(h, 0),
-            lambda m: m.scale,
-            lambda b: jnp.sqrt(quad(gram_a, b)),
-        )
+        return (lambda a, b: peak_of(a, 0), lambda m: m.scale, rms(gram_a))
     if objective == "peak_jerk":
-        return (
-            lambda b, h, m: peak_of(h, 2),
-            lambda m: m.scale / m.duration,
-            lambda b: jnp.sqrt(quad(gram_j, b)),
-        )
+        return (lambda a, b: peak_of(a, 2), lambda m: m.scale / m.duration, rms(gram_j))
     if objective == "acceleration_squared":
-        return (lambda b, h, m: quad(gram_a, b), lambda m: m.scale**2 * m.duration, None)
+        return (
+            lambda a, b: bz.quadratic_form(gram_a, b()),
+            lambda m: m.scale**2 * m.duration,
+            None,
+        )
     if objective == "jerk_squared":
-        return (lambda b, h, m: quad(gram_j, b), lambda m: m.scale**2 / m.duration, None)
+        return (
+            lambda a, b: bz.quadratic_form(gram_j, b()),
+            lambda m: m.scale**2 / m.duration,
+            None,
+        )
     raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, got {objective!r}")
 
 
@@ -185,8 +190,8 @@ def _plan_tile(
     if callable(objective):
         user = objective
 
-        def objective_fn(b, h, m, prob, data):
-            return user(b * m.scale, prob, data)
+        def objective_fn(a, b, m, prob, data):
+            return user(jnp.stack(b(), axis=-1) * m.scale, prob, data)
 
         def to_physical(m):
             return jnp.ones_like(m.scale)
@@ -195,19 +200,26 @@ def _plan_tile(
     else:
         primary, to_physical, secondary = _objective_parts(objective, n, pieces)
 
-        def objective_fn(b, h, m, prob, data):
-            return primary(b, h, m)
+        def objective_fn(a, b, m, prob, data):
+            return primary(a, b)
 
     def fitness(z, args):
+        # One particle: hull rows h = h0 + M z and coefficients b = bp + N z, unrolled per row
+        # (`_bernstein.affine_rows`), so the swarm's evaluations fuse into one vectorised loop.
         m, prob, data = args
-        b = m.bp + bz._matvec(lay.null, z)
-        h = m.h0 + bz._matvec(null_hull, z)
-        f = objective_fn(b, h, m, prob, data)
+        a = [jnp.abs(x) for x in bz.affine_rows(null_hull, z, m.h0)]
+
+        def b():
+            return bz.affine_rows(lay.null, z, m.bp)
+
+        f = objective_fn(a, b, m, prob, data)
         if secondary is not None and tie_break > 0:
             # Tie-break: among trajectories of (nearly) equal peak prefer the smallest RMS value.
             # It moves the optimum of the peak by at most a factor (1 + tie_break).
             f = f + tie_break * secondary(b)
-        violation = jnp.max(jnp.maximum(jnp.abs(h) * m.inv_limit - 1.0, 0.0), axis=-1)
+        # Relative violation max_r |h_r| / limit_r - 1, clipped at 0 (the limits of Eq. 40-41).
+        ratio = bz.running_max([x * m.inv_limit[..., r] for r, x in enumerate(a)])
+        violation = jnp.maximum(ratio - 1.0, 0.0)
         return f, violation
 
     radius = jnp.asarray(lay.z_radius, dtype)
@@ -251,7 +263,9 @@ def _plan_tile(
     if callable(objective):
         obj = jax.vmap(lambda z_, a_: fitness(z_, a_)[0])(z, (model, problems, objective_data))
     else:
-        obj = objective_fn(b, h, model, problems, objective_data) * to_physical(model)
+        rows = [jnp.abs(h[:, r]) for r in range(h.shape[1])]
+        cols = [b[:, k] for k in range(b.shape[1])]
+        obj = primary(rows, lambda: cols) * to_physical(model)
     factor = to_physical(model)[:, None]
     plan = SegmentPlan(
         coeffs=coeffs,
