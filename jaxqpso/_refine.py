@@ -23,13 +23,17 @@ Everything is fixed-size (fixed numbers of stages and Newton steps), pure and ba
 How it is computed (this is the planner's hot loop). M is one constant matrix per degree, and
 every constraint row is +-c_r M_r (c_r = 1 on the epigraph rows, 1 / limit_r on the limit rows).
 So the barrier's gradient and Hessian need only the R products u = M z, per-row weights and the
-reductions M' r and M' diag(D) M, never the (4R, d + 1) constraint matrix; the Hessian's
-d (d + 1) / 2 distinct entries are one weighted sum over rows each. The batch is the minor
-(vector) axis of every array, and the (d + 1)-square Newton system is solved by an unrolled
-Cholesky factorisation written in elementwise operations, so the whole batch runs in wide vector
-instructions instead of one tiny LAPACK call per segment. (XLA's reductions choose their
-vectorisation from the shapes, so the planner runs this on fixed-size tiles of segments, which
-keeps a segment's bits independent of the batch it is planned in; see `_segment`.)
+reductions M' r and M' diag(D) M, never the (4R, d + 1) constraint matrix. Arrays are laid out
+(batch, rows), and every reduction over the rows is a matrix product with a constant matrix: the
+gradient is r M, the Hessian's d (d + 1) / 2 distinct entries are D Q with Q_r,(j,k) = M_rj M_rk,
+and the row sums are products with a vector of ones. XLA:CPU runs such products as dense
+matrix multiplications, where a reduction over ~100 rows would be emitted as a scalar loop, and
+a few large operations per Newton step keep the per-operation overhead small. The products run at
+`Precision.HIGHEST`, so a GPU does not round them to TF32. The (d + 1)-square Newton system is
+solved by an unrolled Cholesky factorisation written in elementwise operations over the batch.
+(XLA's products and reductions choose their blocking from the shapes, so the planner runs this
+on fixed-size tiles of segments, which keeps a segment's bits independent of the batch it is
+planned in; see `_segment`.)
 """
 
 from __future__ import annotations
@@ -58,22 +62,9 @@ class Refinement(NamedTuple):
     gap: float | None = None
 
 
-def _cols(m: np.ndarray, dtype) -> list[jax.Array]:
-    """Columns of a constant (R, k) matrix as (R, 1) arrays, to broadcast over a minor batch."""
-    return [jnp.asarray(m[:, j : j + 1], dtype) for j in range(m.shape[1])]
-
-
-def _apply(cols: list[jax.Array], z: list[jax.Array]) -> jax.Array:
-    """(R, B) = M z for z given as k arrays (B,): a fixed-order sum of k scaled columns."""
-    out = cols[0] * z[0][None, :]
-    for c, x in zip(cols[1:], z[1:], strict=True):
-        out = out + c * x[None, :]
-    return out
-
-
-def _reduce(cols: list[jax.Array], r: jax.Array) -> list[jax.Array]:
-    """M' r for r (R, B): k arrays (B,), each a sum over rows."""
-    return [jnp.sum(c * r, axis=0) for c in cols]
+def _dot(x: jax.Array, m: jax.Array) -> jax.Array:
+    """x @ m at full precision (no TF32 or bfloat16 passes on accelerators)."""
+    return jnp.dot(x, m, precision=jax.lax.Precision.HIGHEST)
 
 
 def _cholesky_solve(h: list[list[jax.Array]], g: list[jax.Array]) -> list[jax.Array]:
@@ -111,45 +102,54 @@ def _cholesky_solve(h: list[list[jax.Array]], g: list[jax.Array]) -> list[jax.Ar
 
 
 class _Rows(NamedTuple):
-    """Per-segment row data, rows leading and the batch minor: (R, B) each."""
+    """Per-segment row data, (B, R) each."""
 
     h0: jax.Array  # hull rows at z = 0
     c: jax.Array  # 1 / limit
     hs: jax.Array  # h0 / limit
 
 
-def _slacks(u, s, rows: _Rows, lo: int, hi: int, phase: int):
-    """Slacks of the constraint rows at (u = M z, s): a tuple of (R_k, B) arrays (positive inside).
+class _Consts(NamedTuple):
+    """Constant matrices of the layout, in the working dtype."""
 
-    phase 1: the limit rows relaxed by sigma = s. phase 2: the epigraph rows |h| <= s on the
-    objective rows lo:hi, and the limit rows.
+    mt: jax.Array  # (d, R) = M', for u = z M'
+    m: jax.Array  # (R, d)
+    m_obj: jax.Array  # (R_obj, d), the objective rows of M
+    q: jax.Array  # (R, d (d + 1) / 2), columns M_j * M_k for j <= k
+    ones: jax.Array  # (R,)
+    ones_obj: jax.Array  # (R_obj,)
+
+
+def _slacks(z, s, rows: _Rows, k: _Consts, lo: int, hi: int, phase: int):
+    """Slacks of the constraint rows at (z, s): a tuple of (B, R_k) arrays (positive inside).
+
+    phase 1: the limit rows relaxed by sigma = s. phase 2: the limit rows, and the epigraph rows
+    |h| <= s on the objective rows lo:hi.
     """
+    u = _dot(z, k.mt)
     cu = rows.c * u
     lim_p = 1.0 - rows.hs - cu
     lim_m = 1.0 + rows.hs + cu
     if phase == 1:
-        return lim_p + s[None, :], lim_m + s[None, :]
-    hu = rows.h0[lo:hi] + u[lo:hi]
-    return lim_p, lim_m, s[None, :] - hu, s[None, :] + hu
+        return lim_p + s[:, None], lim_m + s[:, None]
+    hu = rows.h0[:, lo:hi] + u[:, lo:hi]
+    return lim_p, lim_m, s[:, None] - hu, s[:, None] + hu
 
 
-def _add_block(x: jax.Array, y: jax.Array, lo: int, hi: int) -> jax.Array:
-    """x with y added to its rows lo:hi (static), without a scatter."""
-    return jnp.concatenate([x[:lo], x[lo:hi] + y, x[hi:]], axis=0)
-
-
-def _all_positive(slacks) -> jax.Array:
-    ok = None
+def _all_positive(slacks, k: _Consts) -> jax.Array:
+    """(B,) whether every slack is > 0 (a NaN slack counts as not positive)."""
+    bad = None
     for sl in slacks:
-        okk = jnp.all(sl > 0, axis=0)
-        ok = okk if ok is None else ok & okk
-    return ok
+        ones = k.ones if sl.shape[-1] == k.ones.shape[0] else k.ones_obj
+        count = _dot((~(sl > 0)).astype(sl.dtype), ones)
+        bad = count if bad is None else bad + count
+    return bad == 0
 
 
-def _newton_direction(z, s, slacks, t, rows: _Rows, mcols, qcols, lo, hi, phase, quad, lin):
+def _newton_direction(z, s, slacks, t, rows: _Rows, k: _Consts, lo, hi, phase, quad, lin):
     """Damped Newton step of t (s + z'Qz/2 + lin.z) + barrier at the current point: (dz, ds)."""
     dtype = s.dtype
-    d = len(z)
+    d = z.shape[-1]
     tiny = jnp.finfo(dtype).tiny
     inv = [1.0 / jnp.maximum(sl, tiny) for sl in slacks]
     ip, im = inv[0], inv[1]
@@ -158,35 +158,36 @@ def _newton_direction(z, s, slacks, t, rows: _Rows, mcols, qcols, lo, hi, phase,
     r = c * (ip - im)
     dd = c * c * (ip * ip + im * im)
     if phase == 1:  # alpha = 1 on the limit rows
-        e = c * (ip * ip - im * im)
-        grad_s = t - jnp.sum(ip + im, axis=0)
-        h_ss = jnp.sum(ip * ip + im * im, axis=0)
-        h_zs = [-x for x in _reduce(mcols, e)]
+        grad_s = t - _dot(ip + im, k.ones)
+        h_ss = _dot(ip * ip + im * im, k.ones)
+        h_zs = -_dot(c * (ip * ip - im * im), k.m)
     else:  # epigraph rows a = [+-M_r, -1] on rows lo:hi; the limit rows have alpha = 0
         ep, em = inv[2], inv[3]
         # Slack s - h is the "+" row (h <= s), slack s + h the "-" row.
-        r = _add_block(r, ep - em, lo, hi)
-        dd = _add_block(dd, ep * ep + em * em, lo, hi)
-        grad_s = t - jnp.sum(ep + em, axis=0)
-        h_ss = jnp.sum(ep * ep + em * em, axis=0)
-        h_zs = [-x for x in _reduce([m[lo:hi] for m in mcols], ep * ep - em * em)]
-    grad_z = _reduce(mcols, r)
-    hq = _reduce(qcols, dd)  # the distinct entries of M' diag(dd) M, (j, k) with j <= k
+        pad = [(0, 0), (lo, r.shape[-1] - hi)]
+        r = r + jnp.pad(ep - em, pad)
+        dd = dd + jnp.pad(ep * ep + em * em, pad)
+        grad_s = t - _dot(ep + em, k.ones_obj)
+        h_ss = _dot(ep * ep + em * em, k.ones_obj)
+        h_zs = -_dot(ep * ep - em * em, k.m_obj)
+    grad_z = _dot(r, k.m)  # (B, d)
+    hq = _dot(dd, k.q)  # the distinct entries of M' diag(dd) M, (j, k) with j <= k
     h = [[None] * (d + 1) for _ in range(d + 1)]
     idx = 0
     for j in range(d):
-        for k in range(j, d):
-            h[j][k] = h[k][j] = hq[idx]
+        for kk in range(j, d):
+            h[j][kk] = h[kk][j] = hq[:, idx]
             idx += 1
+    g = [grad_z[:, j] for j in range(d)]
     if phase == 2 and quad is not None:
         for j in range(d):
-            gj = lin[j]
-            for k in range(d):
-                gj = gj + quad[j][k] * z[k]
-                h[j][k] = h[j][k] + t * quad[j][k]
-            grad_z[j] = grad_z[j] + t * gj
+            gj = lin[:, j]
+            for kk in range(d):
+                gj = gj + quad[j][kk] * z[:, kk]
+                h[j][kk] = h[j][kk] + t * quad[j][kk]
+            g[j] = g[j] + t * gj
     for j in range(d):
-        h[j][d] = h[d][j] = h_zs[j]
+        h[j][d] = h[d][j] = h_zs[:, j]
     h[d][d] = h_ss
     # Tikhonov floor relative to the trace keeps the factorisation defined in every case.
     trace = h[0][0]
@@ -195,45 +196,38 @@ def _newton_direction(z, s, slacks, t, rows: _Rows, mcols, qcols, lo, hi, phase,
     floor = jnp.finfo(dtype).eps * trace
     for j in range(d + 1):
         h[j][j] = h[j][j] + floor
-    grad = grad_z + [grad_s]
+    grad = g + [grad_s]
     step = [-x for x in _cholesky_solve(h, grad)]
     dec = -grad[0] * step[0]
     for j in range(1, d + 1):
         dec = dec - grad[j] * step[j]
     lam = jnp.sqrt(jnp.maximum(dec, 0.0))
     damp = 1.0 / (1.0 + lam)
-    return [x * damp for x in step]
+    return jnp.stack(step[:-1], axis=-1) * damp[:, None], step[-1] * damp
 
 
-def _barrier(z, s, ts, rows, mcols, qcols, lo, hi, phase, quad, lin, steps):
+def _barrier(z, s, ts, rows, k, lo, hi, phase, quad, lin):
     """Damped Newton steps at the barrier weights `ts` (one per step), from (z, s) strictly inside.
 
     A step is kept only if it stays strictly inside and finite (rounding can defeat the damped
     step's guarantee); the check of each candidate shares its products with the next step.
     """
 
-    def point(z, s):
-        u = _apply(mcols, z)
-        return _slacks(u, s, rows, lo, hi, phase)
-
     def accept(z, s, sl, zc, sc):
-        slc = point(zc, sc)
-        ok = _all_positive(slc)
-        for x in zc + [sc]:
-            ok = ok & jnp.isfinite(x)
-        z = [jnp.where(ok, a, b) for a, b in zip(zc, z, strict=True)]
+        slc = _slacks(zc, sc, rows, k, lo, hi, phase)
+        ok = _all_positive(slc, k) & jnp.all(jnp.isfinite(zc), axis=-1) & jnp.isfinite(sc)
+        z = jnp.where(ok[:, None], zc, z)
         s = jnp.where(ok, sc, s)
-        sl = tuple(jnp.where(ok[None, :], a, b) for a, b in zip(slc, sl, strict=True))
+        sl = tuple(jnp.where(ok[:, None], a, b) for a, b in zip(slc, sl, strict=True))
         return z, s, sl
 
     def body(carry, t):
         z, s, sl, zc, sc = carry
         z, s, sl = accept(z, s, sl, zc, sc)
-        step = _newton_direction(z, s, sl, t, rows, mcols, qcols, lo, hi, phase, quad, lin)
-        zc = [a + b for a, b in zip(z, step[:-1], strict=True)]
-        return (z, s, sl, zc, s + step[-1]), None
+        dz, ds = _newton_direction(z, s, sl, t, rows, k, lo, hi, phase, quad, lin)
+        return (z, s, sl, z + dz, s + ds), None
 
-    sl = point(z, s)
+    sl = _slacks(z, s, rows, k, lo, hi, phase)
     carry = (z, s, sl, z, s)
     carry, _ = jax.lax.scan(body, carry, ts)
     z, s, _ = accept(*carry)
@@ -273,15 +267,19 @@ def refine_peak_batch(
     lo, hi = int(where[0]), int(where[-1]) + 1
     if hi - lo != where.size:
         raise ValueError("objective_rows must be one contiguous block of rows")
-    rows = _Rows(h0.T, inv_limit.T, (h0 * inv_limit).T)
-    mcols = _cols(hull, dtype)
-    pairs = [(j, k) for j in range(d) for k in range(j, d)]
-    qcols = _cols(np.stack([hull[:, j] * hull[:, k] for j, k in pairs], axis=1), dtype)
-    zs = [z0[:, j] for j in range(d)]
-    quad = lin = None
+    rows = _Rows(h0, inv_limit, h0 * inv_limit)
+    pairs = [(j, kk) for j in range(d) for kk in range(j, d)]
+    consts = _Consts(
+        mt=jnp.asarray(hull.T, dtype),
+        m=jnp.asarray(hull, dtype),
+        m_obj=jnp.asarray(hull[lo:hi], dtype),
+        q=jnp.asarray(np.stack([hull[:, j] * hull[:, kk] for j, kk in pairs], axis=1), dtype),
+        ones=jnp.ones((hull.shape[0],), dtype),
+        ones_obj=jnp.ones((hi - lo,), dtype),
+    )
+    quad = None
     if tie_quad is not None:
-        quad = [[jnp.asarray(tie_quad[j, k], dtype) for k in range(d)] for j in range(d)]
-        lin = [tie_lin[:, j] for j in range(d)]
+        quad = [[jnp.asarray(tie_quad[j, kk], dtype) for kk in range(d)] for j in range(d)]
     gap = settings.gap
     if gap is None:
         gap = 1e-7 if dtype == jnp.float64 else 1e-5
@@ -294,41 +292,14 @@ def refine_peak_batch(
         return jnp.asarray(ts, dtype)
 
     # Phase I: sigma = max |h| / limit (the violation + 1) gives slack >= 1 on every row.
-    u0 = _apply(mcols, zs)
-    sigma0 = jnp.max(jnp.abs(rows.hs + rows.c * u0), axis=0)
-    z1, sigma = _barrier(
-        zs,
-        sigma0,
-        schedule(settings.phase1_stages),
-        rows,
-        mcols,
-        qcols,
-        lo,
-        hi,
-        1,
-        None,
-        None,
-        settings.newton_steps,
-    )
+    sigma0 = jnp.max(jnp.abs(rows.hs + rows.c * _dot(z0, consts.mt)), axis=-1)
+    phase1 = schedule(settings.phase1_stages)
+    z1, sigma = _barrier(z0, sigma0, phase1, rows, consts, lo, hi, 1, None, None)
     # Phase II from the phase-I point, when it is strictly feasible.
-    u1 = _apply(mcols, z1)
-    peak = jnp.max(jnp.abs(rows.h0[lo:hi] + u1[lo:hi]), axis=0)
-    z2, _ = _barrier(
-        z1,
-        peak + 1.0,
-        schedule(settings.stages),
-        rows,
-        mcols,
-        qcols,
-        lo,
-        hi,
-        2,
-        quad,
-        lin,
-        settings.newton_steps,
-    )
-    out = [jnp.where(sigma < 0, a, b) for a, b in zip(z2, z1, strict=True)]
-    return jnp.stack(out, axis=-1)
+    peak = jnp.max(jnp.abs(rows.h0[:, lo:hi] + _dot(z1, consts.mt)[:, lo:hi]), axis=-1)
+    phase2 = schedule(settings.stages)
+    z2, _ = _barrier(z1, peak + 1.0, phase2, rows, consts, lo, hi, 2, quad, tie_lin)
+    return jnp.where((sigma < 0)[:, None], z2, z1)
 
 
 def refine_peak(
