@@ -9,8 +9,9 @@ Writes bench/results/throughput[_quick].json and bench/results/throughput[_quick
 
 What is measured, all in one run on one machine (so peers are compared as ratios):
 
-* jaxqpso.plan_segments at its defaults (degree 8, 4 subdivisions, 16 particles, 50
-  iterations, refinement on: the settings that meet the LP-gap targets) in float32 and float64,
+* jaxqpso.plan_segments at its defaults (degree 8, 4 subdivisions, 16 particles, 20
+  iterations, refinement on: the settings that meet the LP-gap targets; the swarm-only row
+  keeps the same budget without the refinement) in float32 and float64,
   segments/s against batch size, compile time separately (ahead-of-time `lower().compile()`),
   `block_until_ready`, and the peak resident memory of the worker process after each batch
   size (sizes run in increasing order in one subprocess per dtype, so it is the peak so far).
@@ -45,7 +46,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
-DEFAULTS = dict(degree=8, subdivisions=4, num_particles=16, num_iters=50)
+DEFAULTS = dict(degree=8, subdivisions=4, num_particles=16, num_iters=20)
 
 
 def _problems(count, dtype):
@@ -117,7 +118,9 @@ def worker(dtype_name, sizes, repeats, refine):
         runs = []
         for _ in range(repeats if size < 50_000 else 1):
             start = time.perf_counter()
-            jax.block_until_ready(plan_segments(prob, key=key, refine=refine, check=False))
+            jax.block_until_ready(
+                plan_segments(prob, key=key, refine=refine, check=False, **DEFAULTS)
+            )
             runs.append(time.perf_counter() - start)
         run_s = min(runs)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -178,7 +181,7 @@ def _timed(fn):
     return time.perf_counter() - start
 
 
-def flop_counts(degree=8, subdivisions=4, num_particles=16, num_iters=50, refine=True):
+def flop_counts(degree=8, subdivisions=4, num_particles=16, num_iters=20, refine=True):
     """Floating-point operations per fitness evaluation and per segment, counted from the shapes.
 
     A multiply-add counts 2, a compare, abs, max or select 1, a divide or sqrt 1. Fitness:
@@ -372,7 +375,7 @@ def accuracy_and_serial_peers(count):
     key = jax.random.key(0)
     out = dict(count=count)
     for label, refine in (("jaxqpso", True), ("jaxqpso (swarm only, refine=False)", False)):
-        plan = plan_segments(prob, key=key, refine=refine, check=False)
+        plan = plan_segments(prob, key=key, refine=refine, check=False, **DEFAULTS)
         out[label] = _gap_stats(plan.peak_bound, plan.feasible, lp_peak, lp_feasible)
         if refine:
             ours = np.asarray(plan.peak_acceleration, np.float64)

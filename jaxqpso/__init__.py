@@ -21,7 +21,7 @@ from jaxqpso._path import PathPlan, plan_path, sample_path
 from jaxqpso._problem import SegmentProblem
 from jaxqpso._pso import PSOState, pso
 from jaxqpso._qpso import qpso
-from jaxqpso._segment import SegmentPlan, plan_segments
+from jaxqpso._segment import SegmentPlan, default_num_iters, plan_segments
 from jaxqpso._spline import CubicSpline, cubic_spline, evaluate_spline
 from jaxqpso._stewart import (
     HelixMotion,
@@ -57,6 +57,7 @@ __all__ = [
     "check_path",
     "check_segment_problem",
     "cubic_spline",
+    "default_num_iters",
     "deb_better",
     "evaluate",
     "evaluate_spline",

@@ -34,6 +34,7 @@ from jaxqpso._refine import Refinement, refine_peak_batch
 from jaxqpso._swarm_common import deb_better
 
 OBJECTIVES = ("peak_acceleration", "peak_jerk", "acceleration_squared", "jerk_squared")
+_REFINED = ("peak_acceleration", "peak_jerk")  # the objectives the barrier refinement applies to
 
 
 class SegmentPlan(NamedTuple):
@@ -250,7 +251,7 @@ def _plan_tile(
     else:
         res = jax.vmap(solve)(keys, model, problems, objective_data)
     z = res.x
-    if d > 0 and refine is not None and objective in ("peak_acceleration", "peak_jerk"):
+    if d > 0 and refine is not None and not callable(objective) and objective in _REFINED:
         z = _refined(z, model, problems, objective_data, fitness, lay, objective, tie_break, refine)
     b = model.bp + bz._matvec(lay.null, z)
     coeffs = b * model.scale[:, None]
@@ -416,6 +417,21 @@ def _refined(z, model, problems, data, fitness, lay, objective, tie_break, setti
     return jnp.where(better[:, None], z_ref, z)
 
 
+def default_num_iters(objective: str | Callable = "peak_acceleration", refine: Any = True) -> int:
+    """The swarm iterations `plan_segments` runs when `num_iters` is None.
+
+    With a peak objective and the refinement on, the barrier solve of the linear programme
+    finishes from the swarm's best and the swarm is a warm start: on the seeded random sets
+    its gap to the exact optimum is the same from 20 iterations as from 50 (README). Every
+    other objective is searched by the swarm alone and gets 50.
+
+    >>> default_num_iters(), default_num_iters("jerk_squared"), default_num_iters(refine=False)
+    (20, 50, 50)
+    """
+    refined = bool(refine) and not callable(objective) and objective in _REFINED
+    return 20 if refined else 50
+
+
 def plan_segments(
     problems: SegmentProblem,
     *,
@@ -423,7 +439,7 @@ def plan_segments(
     degree: int = 8,
     objective: str | Callable = "peak_acceleration",
     num_particles: int = 16,
-    num_iters: int = 50,
+    num_iters: int | None = None,
     subdivisions: int = 4,
     method: str = "iqpso",
     tie_break: float = 1e-4,
@@ -454,7 +470,10 @@ def plan_segments(
         "acceleration_squared" (integral of a^2 dt), "jerk_squared" (integral of jerk^2 dt), or a
         JAX function `f(coeffs, problem, data) -> scalar` of one segment's (n + 1,) coefficients,
         its scalar SegmentProblem and its slice of `objective_data`.
-      num_particles, num_iters: swarm size and iterations.
+      num_particles, num_iters: swarm size and iterations. `num_iters=None` picks
+        `default_num_iters(objective, refine)`: 20 where the refinement finishes the search (the
+        peak objectives with `refine` on; more iterations do not change its result, README),
+        else 50.
       subdivisions: number of equal sub-intervals on which the convex-hull bounds are taken.
       method: swarm method passed to `jaxqpso.minimize` ("iqpso", "qpso" or "pso").
       tie_break: weight of the RMS acceleration (RMS jerk for "peak_jerk") added to the peak
@@ -484,6 +503,8 @@ def plan_segments(
     >>> bool(plan.feasible), round(float(plan.peak_acceleration))
     (True, 350)
     """
+    if num_iters is None:
+        num_iters = default_num_iters(objective, refine)
     if degree < 3:
         raise ValueError(f"degree must be >= 3, got {degree}")
     if subdivisions < 1:
