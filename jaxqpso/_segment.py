@@ -490,7 +490,10 @@ def plan_segments(
         the same in any batch size, chunking (`plan_segments_chunked`) or sharding: inputs
         whose arrays carry a `NamedSharding` over the batch axis are planned where they lie and
         the outputs keep that sharding. Larger tiles amortise per-operation overhead; smaller
-        ones cut the padding of small batches.
+        ones cut the padding of small batches. Inside your own `jax.vmap` (one segment per
+        call, e.g. an outer optimisation over durations) pass a small tile such as 2, or every
+        call pads its one segment to a whole tile. `tile=1` runs as 2 (an XLA:CPU
+        compilation problem with all-size-1 batch axes).
       **options: passed to the swarm method (see `jaxqpso.iqpso`).
 
     Returns:
@@ -544,6 +547,9 @@ def plan_flat(problems, key, index_offset, data, *, tile: int, **static) -> Segm
     """Plan (B,) segments on one device: pad to whole tiles (`padded_size`), plan, drop the pads."""
     if not (isinstance(tile, int) and tile >= 1):
         raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
+    # tile=1 runs as tile=2: with every batch axis of size 1, XLA:CPU (jaxlib 0.10) exhausts
+    # memory compiling the row-unrolled fitness and the process is killed.
+    tile = max(tile, 2)
     count = problems.duration.shape[0]
     size = padded_size(count, tile)
     padded = SegmentProblem(*(_pad_rows(f, size) for f in problems))

@@ -245,3 +245,12 @@ def test_degree_three_is_the_quintic(x64):
     # 1 unit in 2 s is easy; 50 units needs v = 46.9 > vmax = 10.
     assert np.asarray(plan.feasible).tolist() == [True, False]
     assert plan.history.shape == (2, 4)
+
+
+def test_tile_one_runs_as_tile_two():
+    """tile=1 (once killed XLA:CPU's compiler) gives the plans of tile=2, bit for bit."""
+    p = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 6.0, 800.0, 400.0, 200.0)
+    kw = dict(key=jax.random.key(0), refine=False, num_iters=5)
+    one, two = plan_segments(p, tile=1, **kw), plan_segments(p, tile=2, **kw)
+    np.testing.assert_array_equal(one.coeffs, two.coeffs)
+    assert np.all(np.isfinite(np.asarray(one.coeffs)))
