@@ -79,6 +79,27 @@ def _require_scipy():
     return scipy
 
 
+def _highs(what: str, cost, a_ub, b_ub, a_eq, b_eq, bounds, allowed=(0,)):
+    """One LP by scipy's HiGHS at this module's tolerances.
+
+    RuntimeError naming `what` unless the status is in `allowed` (0 optimal, 2 infeasible).
+    """
+    scipy = _require_scipy()
+    res = scipy.optimize.linprog(
+        cost,
+        A_ub=a_ub,
+        b_ub=b_ub,
+        A_eq=a_eq,
+        b_eq=b_eq,
+        bounds=bounds,
+        method="highs",
+        options=_HIGHS_OPTIONS,
+    )
+    if res.status not in allowed:
+        raise RuntimeError(f"HiGHS failed on the {what}: {res.message}")
+    return res
+
+
 def _require_ruckig():
     try:
         import ruckig
@@ -353,7 +374,7 @@ def _boundary_rows(n: int, z: _Normalised) -> tuple[np.ndarray, np.ndarray]:
     return e, rhs
 
 
-def _solve_model(n, z, g_acc, g_vel, g_jerk, linprog):
+def _solve_model(n, z, g_acc, g_vel, g_jerk):
     """min s s.t. |g_acc β| <= s <= alim, |v0 + g_vel β| <= vlim, |g_jerk β| <= jlim, E β = e.
 
     Returns (status, s, β, r): r is the least max relative violation when infeasible.
@@ -384,20 +405,9 @@ def _solve_model(n, z, g_acc, g_vel, g_jerk, linprog):
     cost = np.zeros(m + 1)
     cost[-1] = 1.0
     bounds = [(None, None)] * m + [(0.0, z.alim)]
-    res = linprog(
-        cost,
-        A_ub=a_ub,
-        b_ub=b_ub,
-        A_eq=a_eq,
-        b_eq=rhs,
-        bounds=bounds,
-        method="highs",
-        options=_HIGHS_OPTIONS,
-    )
+    res = _highs("segment LP", cost, a_ub, b_ub, a_eq, rhs, bounds, allowed=(0, 2))
     if res.status == 0:
         return "optimal", float(res.x[-1]), res.x[:m], 0.0
-    if res.status != 2:
-        raise RuntimeError(f"HiGHS failed on the segment LP: {res.message}")
     # Least violation: the limits scaled by (1 + r), r >= 0 minimised; always feasible because
     # the boundary equalities alone are (degree >= 3).
     a_ub = np.block(
@@ -419,18 +429,7 @@ def _solve_model(n, z, g_acc, g_vel, g_jerk, linprog):
         ]
     )
     bounds = [(None, None)] * m + [(0.0, None)]
-    res = linprog(
-        cost,
-        A_ub=a_ub,
-        b_ub=b_ub,
-        A_eq=a_eq,
-        b_eq=rhs,
-        bounds=bounds,
-        method="highs",
-        options=_HIGHS_OPTIONS,
-    )
-    if res.status != 0:
-        raise RuntimeError(f"HiGHS failed on the least-violation LP: {res.message}")
+    res = _highs("least-violation LP", cost, a_ub, b_ub, a_eq, rhs, bounds)
     beta = res.x[:m]
     return "infeasible", float(np.max(np.abs(g_acc @ beta))), beta, float(res.x[-1])
 
@@ -467,7 +466,7 @@ def hull_lp(problem: Any, degree: int, subdivisions: int = 1) -> LPSolution:
     >>> (sol.coeffs.round(6) + 0.0).tolist()  # the quintic: a(τ) = 60τ - 180τ² + 120τ³
     [0.0, 20.0, -20.0, 0.0]
     """
-    scipy = _require_scipy()
+    _require_scipy()  # the ImportError before any work
     n = _check_degree(degree)
     if int(subdivisions) != subdivisions or subdivisions < 1:
         raise ValueError(f"subdivisions: must be an integer >= 1, got {subdivisions}")
@@ -480,7 +479,7 @@ def hull_lp(problem: Any, degree: int, subdivisions: int = 1) -> LPSolution:
     g_vel = np.vstack([_restriction_matrix(n + 1, lo, hi) @ mv for lo, hi in pieces])
     dj = _derivative_matrix(n)
     g_jerk = np.vstack([_restriction_matrix(n - 1, lo, hi) @ dj for lo, hi in pieces])
-    return _finish(*_solve_model(n, z, g_acc, g_vel, g_jerk, scipy.optimize.linprog), z, n)
+    return _finish(*_solve_model(n, z, g_acc, g_vel, g_jerk), z, n)
 
 
 def sampled_lp(problem: Any, degree: int, num_samples: int = 1001) -> LPSolution:
@@ -503,7 +502,7 @@ def sampled_lp(problem: Any, degree: int, num_samples: int = 1001) -> LPSolution
     >>> round(sampled_lp(table1, degree=6, num_samples=201).peak_acceleration, 3)
     350.0
     """
-    scipy = _require_scipy()
+    _require_scipy()  # the ImportError before any work
     n = _check_degree(degree)
     if int(num_samples) != num_samples or num_samples < 2:
         raise ValueError(f"num_samples: must be an integer >= 2, got {num_samples}")
@@ -512,7 +511,7 @@ def sampled_lp(problem: Any, degree: int, num_samples: int = 1001) -> LPSolution
     g_acc = _basis(n, tau)
     g_vel = _basis(n + 1, tau) @ _integral_matrix(n)
     g_jerk = _basis(n - 1, tau) @ _derivative_matrix(n)
-    return _finish(*_solve_model(n, z, g_acc, g_vel, g_jerk, scipy.optimize.linprog), z, n)
+    return _finish(*_solve_model(n, z, g_acc, g_vel, g_jerk), z, n)
 
 
 def continuous_optimum(
@@ -610,21 +609,9 @@ def continuous_optimum(
         + [(-np.inf, np.inf)] * (nn + 1)
         + [(0.0, z.alim)]
     )
-    linprog = scipy.optimize.linprog
     res = None
     if vlim > 0.0:
-        res = linprog(
-            cost,
-            A_ub=a_ub,
-            b_ub=b_ub,
-            A_eq=a_eq,
-            b_eq=b_eq,
-            bounds=bounds,
-            method="highs",
-            options=_HIGHS_OPTIONS,
-        )
-        if res.status not in (0, 2):
-            raise RuntimeError(f"HiGHS failed on the continuous LP: {res.message}")
+        res = _highs("continuous LP", cost, a_ub, b_ub, a_eq, b_eq, bounds, allowed=(0, 2))
     if res is not None and res.status == 0:
         status, r, x = "optimal", 0.0, res.x
     else:
@@ -644,18 +631,7 @@ def continuous_optimum(
         )
         b_ub = np.concatenate([lim, lim])
         bounds = [(None, None)] * (nvar - 1) + [(0.0, None)]
-        res = linprog(
-            cost,
-            A_ub=a_ub,
-            b_ub=b_ub,
-            A_eq=a_eq,
-            b_eq=b_eq,
-            bounds=bounds,
-            method="highs",
-            options=_HIGHS_OPTIONS,
-        )
-        if res.status != 0:
-            raise RuntimeError(f"HiGHS failed on the least-violation LP: {res.message}")
+        res = _highs("least-violation LP", cost, a_ub, b_ub, a_eq, b_eq, bounds)
         status, r, x = "infeasible", float(res.x[-1]), res.x
     t = pr["duration"]
     jerk = x[ja : ja + nn]
