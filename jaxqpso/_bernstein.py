@@ -168,13 +168,13 @@ def _matvec(m: np.ndarray, x: jax.Array) -> jax.Array:
 def affine_rows(m: np.ndarray, x: jax.Array, offset: jax.Array | None = None) -> list[jax.Array]:
     """Rows of offset + m x as separate arrays: [offset[..., r] + sum_j m[r, j] x[..., j]].
 
-    The hot loops of the planner (the swarm's fitness, the refinement) apply one constant map
-    to a few coordinates per particle and then take maxima or weighted sums over the rows.
-    Written as one scalar expression per row, with the constants inlined and exact zeros
-    skipped, XLA fuses the whole evaluation into a single elementwise loop over the batch and
-    particle axes, vectorised over the batch; a (..., R) array with a reduction over its minor
-    axis R (about 100 rows) runs an order of magnitude slower on CPU. Every row is a fixed
-    sequence of multiplies and adds, so its bits do not depend on the batch size.
+    The planner's hot loop, the swarm's fitness, applies one constant map to a few
+    coordinates per particle and then takes maxima over the rows. Written as one scalar
+    expression per row, with the constants inlined and exact zeros skipped, XLA fuses the whole
+    evaluation into a single elementwise loop over the batch and particle axes, vectorised over
+    the batch; a (..., R) array reduced over its minor axis R (about 100 rows) is emitted by
+    XLA:CPU (jaxlib 0.10) as a scalar loop instead. Every row is a fixed sequence of multiplies
+    and adds, so its bits do not depend on the batch size.
 
     Args:
       m: (R, k) constant NumPy matrix.

@@ -300,29 +300,3 @@ def refine_peak_batch(
     phase2 = schedule(settings.stages)
     z2, _ = _barrier(z1, peak + 1.0, phase2, rows, consts, lo, hi, 2, quad, tie_lin)
     return jnp.where((sigma < 0)[:, None], z2, z1)
-
-
-def refine_peak(
-    z0: jax.Array,
-    h0: jax.Array,
-    hull: np.ndarray,
-    inv_limit: jax.Array,
-    objective_rows: np.ndarray,
-    tie_quad: np.ndarray | None,
-    tie_lin: jax.Array | None,
-    settings: Refinement,
-) -> jax.Array:
-    """Refine one segment's point z: `refine_peak_batch` for a batch of one.
-
-    Args:
-      z0: (d,) the swarm's best point. h0, inv_limit: (R,). tie_lin: (d,). Others as in
-        `refine_peak_batch`.
-
-    Returns:
-      (d,) the refined point.
-    """
-    lin = None if tie_lin is None else tie_lin[None]
-    out = refine_peak_batch(
-        z0[None], h0[None], hull, inv_limit[None], objective_rows, tie_quad, lin, settings
-    )
-    return out[0]

@@ -113,7 +113,7 @@ def deb_rank(fitness: jax.Array, violation: jax.Array) -> jax.Array:
 
 
 def rows_of_rank(x: jax.Array, rank: jax.Array, which: int) -> jax.Array:
-    """The row of x (n, ...) whose rank is `which` (static): a masked sum, no gather."""
+    """The row of x (n, ...) whose rank is `which` (static), by n masked selects, no gather."""
     out = jnp.zeros(x.shape[1:], x.dtype)
     for j in range(x.shape[0]):
         out = jnp.where(rank[j] == which, x[j], out)
@@ -246,6 +246,13 @@ def update_bests(
     pbest_positions = jnp.where(better[:, None], positions, state.pbest_positions)
     pbest_fitness = jnp.where(better, fitness, state.pbest_fitness)
     pbest_violation = jnp.where(better, violation, state.pbest_violation)
+    return _state_fields(
+        positions, pbest_positions, pbest_fitness, pbest_violation, state.iteration + jnp.int32(1)
+    )
+
+
+def _state_fields(positions, pbest_positions, pbest_fitness, pbest_violation, iteration):
+    """The state fields, with the global best taken from the personal bests (Deb's rules)."""
     g = deb_argbest(pbest_fitness, pbest_violation)
     return dict(
         positions=positions,
@@ -255,7 +262,7 @@ def update_bests(
         gbest_position=pbest_positions[g],
         gbest_fitness=pbest_fitness[g],
         gbest_violation=pbest_violation[g],
-        iteration=state.iteration + jnp.int32(1),
+        iteration=iteration,
     )
 
 
@@ -279,17 +286,7 @@ def init_fields(
             raise ValueError(f"x0 must have shape {lower.shape} like lower; got {x0.shape}")
         positions = positions.at[0].set(jnp.clip(x0, lower, upper))
     fitness, violation = evaluate(fun, positions, args)
-    g = deb_argbest(fitness, violation)
-    return dict(
-        positions=positions,
-        pbest_positions=positions,
-        pbest_fitness=fitness,
-        pbest_violation=violation,
-        gbest_position=positions[g],
-        gbest_fitness=fitness[g],
-        gbest_violation=violation[g],
-        iteration=jnp.zeros((), jnp.int32),
-    )
+    return _state_fields(positions, positions, fitness, violation, jnp.zeros((), jnp.int32))
 
 
 def check_bounds(lower: Any, upper: Any) -> tuple[jax.Array, jax.Array]:
