@@ -32,6 +32,7 @@ from jaxqpso import _bernstein as bz
 from jaxqpso._problem import SegmentProblem
 from jaxqpso._refine import Refinement, refine_peak_batch
 from jaxqpso._swarm_common import deb_better
+from jaxqpso._validate import BOUNDARY_RTOL
 
 OBJECTIVES = ("peak_acceleration", "peak_jerk", "acceleration_squared", "jerk_squared")
 _REFINED = ("peak_acceleration", "peak_jerk")  # the objectives the barrier refinement applies to
@@ -363,13 +364,17 @@ def _fixed_result(fitness, z, args, num_iters):
 def _valid_rows(p: SegmentProblem) -> jax.Array:
     """(B,) rows whose data are finite, with positive duration and limits, boundary within limits.
 
-    Host-side validation (`check=True`) raises on anything else before compiling; inside a user's
-    `jax.jit` values cannot be checked, so such rows come back flagged instead (`_sanitised`).
+    The same rule as host-side validation (`check=True`, `_validate`), including its tolerance
+    `BOUNDARY_RTOL` on the boundary states, which raises on anything else before compiling;
+    inside a user's `jax.jit` values cannot be checked, so such rows come back flagged instead
+    (`_sanitised`). A boundary state a rounding error above its limit is valid and planned: it
+    gets `feasible=False` with its least-violation plan.
     """
     finite = jnp.all(jnp.stack([jnp.isfinite(f) for f in p]), axis=0)
     positive = (p.duration > 0) & (p.vmax > 0) & (p.amax > 0) & (p.jmax > 0)
-    inside = (jnp.abs(p.v0) <= p.vmax) & (jnp.abs(p.v1) <= p.vmax)
-    inside = inside & (jnp.abs(p.a0) <= p.amax) & (jnp.abs(p.a1) <= p.amax)
+    grow = 1.0 + BOUNDARY_RTOL
+    inside = (jnp.abs(p.v0) <= p.vmax * grow) & (jnp.abs(p.v1) <= p.vmax * grow)
+    inside = inside & (jnp.abs(p.a0) <= p.amax * grow) & (jnp.abs(p.a1) <= p.amax * grow)
     return finite & positive & inside
 
 

@@ -281,6 +281,20 @@ def test_extreme_but_valid_values(dtype, request):
     assert plan.peak_acceleration[6] <= 1e-6  # zero move at rest: a = 0
 
 
+def test_boundary_state_within_the_validation_tolerance_is_planned(x64):
+    """|v0| = vmax (1 + 5e-7) passes validation (BOUNDARY_RTOL = 1e-6), so it is a valid problem
+    with no feasible trajectory: a least-violation plan that keeps the boundary states, with
+    max_violation 5e-7 (v(0) itself), not zeroed coefficients with an infinite violation."""
+    row = dict(p0=0.0, v0=1.0 + 5e-7, a0=0.0, p1=1.0, v1=0.0, a1=0.0, duration=2.0, vmax=1.0,
+               amax=2.0, jmax=10.0)  # fmt: skip
+    plan = host(plan_segments(problem_of([row], "float64"), key=jax.random.key(0)))
+    assert_all_outputs_finite(plan)
+    assert not plan.feasible[0]
+    assert 4e-7 <= plan.max_violation[0] <= 1e-6
+    meas = measured([row], plan, "float64")
+    assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL["float64"])
+
+
 # --------------------------------------------------------------------------------------------
 # Verification at scale
 # --------------------------------------------------------------------------------------------
@@ -395,3 +409,4 @@ def test_max_abs_finds_the_larger_of_two_near_equal_peaks(x64):
     assert golden >= dense and abs(golden - 91.0972656) <= 1e-6
     got = float(jaxqpso._bernstein.max_abs(jnp.asarray(c[None, :]))[0])
     assert abs(got - golden) <= 1e-6 * golden
+
