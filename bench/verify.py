@@ -156,13 +156,28 @@ def derived_coeffs(fields: dict[str, np.ndarray], coeffs: np.ndarray):
     return pos, vel, c, jerk
 
 
-def continuous_max_abs(c: np.ndarray) -> np.ndarray:
-    """Lower bound (tight to ~1e-12 relative) of max over [0, 1] of |Bernstein poly c|: (B,)."""
+def continuous_max_abs(c: np.ndarray, candidates: int = 3) -> np.ndarray:
+    """Lower bound (tight to ~1e-12 relative) of max over [0, 1] of |Bernstein poly c|: (B,).
+
+    A 257-point grid brackets the extrema; the `candidates` largest local grid maxima are each
+    refined by golden-section search in their two neighbouring cells. Refining only the largest
+    grid value is not enough: with two near-equal peaks the grid can rank them the wrong way
+    round (it reported peaks up to 3.5e-5 low in float64).
+    """
     m = c.shape[-1] - 1
     grid = np.linspace(0.0, 1.0, NUM_GRID)
     values = np.abs(c @ _basis(m, grid).T)
-    i = np.argmax(values, axis=-1)
-    best = values[np.arange(len(c)), i]
+    best = values.max(axis=-1)
+    padded = np.pad(values, ((0, 0), (1, 1)), constant_values=-np.inf)
+    local = (values >= padded[:, :-2]) & (values >= padded[:, 2:])
+    order = np.argsort(np.where(local, -values, np.inf), axis=-1, kind="stable")
+    for i in order[:, :candidates].T:
+        best = np.maximum(best, _golden(c, grid, i, m))
+    return best
+
+
+def _golden(c: np.ndarray, grid: np.ndarray, i: np.ndarray, m: int) -> np.ndarray:
+    """Golden-section max of |poly| on [grid[i - 1], grid[i + 1]] per row: (B,)."""
     h = 1.0 / (NUM_GRID - 1)
     lo = np.maximum(grid[i] - h, 0.0)
     hi = np.minimum(grid[i] + h, 1.0)
@@ -174,6 +189,7 @@ def continuous_max_abs(c: np.ndarray) -> np.ndarray:
     x1 = hi - ratio * (hi - lo)
     x2 = lo + ratio * (hi - lo)
     f1, f2 = f(x1), f(x2)
+    best = np.maximum(f1, f2)
     for _ in range(GOLDEN_STEPS):
         best = np.maximum(best, np.maximum(f1, f2))
         left = f1 > f2  # the maximum is in [lo, x2]

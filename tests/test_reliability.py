@@ -410,3 +410,15 @@ def test_max_abs_finds_the_larger_of_two_near_equal_peaks(x64):
     got = float(jaxqpso._bernstein.max_abs(jnp.asarray(c[None, :]))[0])
     assert abs(got - golden) <= 1e-6 * golden
 
+
+def test_verification_reference_polishes_several_grid_maxima():
+    """A planned segment's acceleration (float64 verification, seed 1) with two near-equal
+    peaks that the 257-point grid ranks the wrong way round: refining only the largest grid
+    value reports 28.8195, 3.5e-5 low; the reference must agree with 200,001 dense points."""
+    c = np.array([0.695996954761368, 29.632114687802773, 54.93896114488164, 19.598843604239875,
+                  -4.668980609665821, -13.38864094629037, -57.87217677347152, -28.93611806225805,
+                  0.0])  # fmt: skip
+    dense = np.abs(verify._basis(8, np.linspace(0.0, 1.0, 200_001)) @ c).max()
+    golden = verify.continuous_max_abs(c[None, :])[0]
+    assert golden >= dense and golden - dense <= 1e-9 * dense
+    assert verify.continuous_max_abs(c[None, :], candidates=1)[0] < dense * (1 - 1e-5)
