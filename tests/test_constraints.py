@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxqpso
-from jaxqpso._swarm_common import deb_argbest, deb_order
+from jaxqpso._swarm_common import deb_argbest, deb_order, deb_rank
 
 NAN = float("nan")
 
@@ -38,6 +38,23 @@ def test_deb_argbest_and_order():
     np.testing.assert_array_equal(deb_order(f, v), [3, 0, 4, 2, 1])
     # No feasible point: least violation wins.
     assert int(deb_argbest(f, jnp.array([0.5, 0.05, 0.2, 0.3, 0.1]))) == 4
+
+
+def test_deb_rank_is_the_inverse_of_the_stable_order():
+    # The sort-free rank against the lexsort order, on sets with ties, NaN, inf and no
+    # feasible point; values drawn from a few levels so that ties are common.
+    np.testing.assert_array_equal(
+        deb_rank(jnp.array([3.0, NAN, -1.0, 0.5, 2.0]), jnp.array([0.0, 0.0, 0.2, 0.0, 0.1])),
+        [1, 4, 3, 0, 2],
+    )
+    rng = np.random.default_rng(0)
+    levels = np.array([-1.0, 0.0, 0.5, 2.0, np.inf, NAN])
+    for _ in range(50):
+        f = jnp.asarray(rng.choice(levels, 16), jnp.float32)
+        v = jnp.asarray(rng.choice(np.array([0.0, 0.0, 0.1, 0.3, NAN]), 16), jnp.float32)
+        order = np.asarray(deb_order(f, v))
+        rank = np.asarray(deb_rank(f, v))
+        np.testing.assert_array_equal(rank[order], np.arange(16))
 
 
 def test_constrained_minimum_on_the_disc():
