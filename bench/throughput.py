@@ -12,7 +12,9 @@ What is measured, all in one run on one machine (so peers are compared as ratios
 * jaxqpso.plan_segments at its defaults (degree 8, 4 subdivisions, 16 particles, 20
   iterations, refinement on: the settings that meet the LP-gap targets; the swarm-only row
   keeps the same budget without the refinement) in float32 and float64,
-  segments/s against batch size, compile time separately (ahead-of-time `lower().compile()`),
+  segments/s against batch size (fastest of `--repeats` timed calls), compile time separately
+  (the first call's time less that: tracing and compilation; about 0 where a batch size pads
+  to a tile count already compiled),
   `block_until_ready`, and the peak resident memory of the worker process after each batch
   size (sizes run in increasing order in one subprocess per dtype, so it is the peak so far).
   The workload is `jaxqpso.reference.random_problems(0, 2000)` tiled to the batch size.
@@ -40,7 +42,6 @@ import platform
 import resource
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -86,43 +87,23 @@ def worker(dtype_name, sizes, repeats, refine):
 
     if dtype_name == "float64":
         jax.config.update("jax_enable_x64", True)
-    cache = tempfile.mkdtemp(prefix="jaxqpso-bench-")
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     import jax.numpy as jnp
 
     from jaxqpso import _segment, plan_segments
-    from jaxqpso._refine import Refinement
 
     dtype = getattr(jnp, dtype_name)
     key = jax.random.key(0)
-    static = dict(
-        objective="peak_acceleration",
-        method="iqpso",
-        tie_break=1e-4,
-        refine=Refinement() if refine else None,
-        options=(),
-        **DEFAULTS,
-    )
-    tile = 512
     for size in sizes:
         prob = _problems(size, dtype)
-        padded = _segment.padded_size(size, tile)
-        pad = _segment.SegmentProblem(*(_segment._pad_rows(f, padded) for f in prob))
-        start = time.perf_counter()
-        _segment._plan_flat.lower(
-            pad, key, jnp.asarray(0, jnp.uint32), None, tile=tile, **static
-        ).compile()
-        compile_s = time.perf_counter() - start
-        runs = []
-        for _ in range(repeats if size < 50_000 else 1):
-            start = time.perf_counter()
-            jax.block_until_ready(
-                plan_segments(prob, key=key, refine=refine, check=False, **DEFAULTS)
-            )
-            runs.append(time.perf_counter() - start)
+
+        def plan(prob=prob):
+            out = plan_segments(prob, key=key, refine=refine, check=False, **DEFAULTS)
+            return jax.block_until_ready(out)
+
+        first_s = _timed(plan)  # tracing and compilation (or a compilation-cache hit) + a run
+        runs = [_timed(plan) for _ in range(repeats)]
         run_s = min(runs)
+        compile_s = max(first_s - run_s, 0.0)
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         print(
             json.dumps(
@@ -130,7 +111,7 @@ def worker(dtype_name, sizes, repeats, refine):
                     method="jaxqpso" if refine else "jaxqpso (swarm only, refine=False)",
                     dtype=dtype_name,
                     batch_size=size,
-                    padded_batch=padded,
+                    padded_batch=_segment.padded_size(size, 512),
                     compile_s=compile_s,
                     run_s=run_s,
                     runs_s=runs,
@@ -211,7 +192,10 @@ def flop_counts(degree=8, subdivisions=4, num_particles=16, num_iters=20, refine
         + k**3 / 3
         + 2 * k**2
     )
-    steps = (10 + 8) * 6  # Refinement() stages x Newton steps
+    from jaxqpso._refine import Refinement
+
+    settings = Refinement()
+    steps = (settings.stages + settings.phase1_stages) * settings.newton_steps
     refinement = steps * newton if refine else 0
     return dict(
         rows=rows,
