@@ -8,7 +8,8 @@ feasible problem counts as an infinite gap) and by missed / false feasibility.
 
 Settings compared, float32 unless named: the defaults (16 particles, 20 iterations with the
 refinement), the old default budget 16 x 50, a token swarm 2 x 1 (the refinement alone), the
-swarm alone at 16 x 20 and 16 x 50 (refine=False), and the defaults in float64.
+swarm alone at 16 x 20 and 16 x 50 (refine=False), the defaults without the RMS tie-break,
+two shorter refinements (fewer barrier stages), and the defaults in float64.
 
 Sets: seed 0 with 300 problems (the test set of tests/test_segment.py) and seeds 7 and 11 with
 1,000 problems each (the tuning sets the defaults were chosen on).
@@ -37,6 +38,10 @@ SETTINGS = {
     "2 x 1, refined": dict(num_particles=2, num_iters=1),
     "swarm only 16 x 20": dict(refine=False, num_iters=20),
     "swarm only 16 x 50": dict(refine=False, num_iters=50),
+    "defaults, tie_break=0": dict(tie_break=0.0),
+    # Shorter refinements (Refinement fields; the default is 10 + 8 stages of 6 Newton steps).
+    "refinement 10 + 6 stages": dict(refinement=dict(phase1_stages=6)),
+    "refinement 8 + 6 stages": dict(refinement=dict(stages=8, phase1_stages=6)),
 }
 
 
@@ -61,6 +66,7 @@ def worker(seed: int, count: int, x64: bool) -> list[dict]:
     import jax.numpy as jnp
 
     from jaxqpso import SegmentProblem, plan_segments, reference
+    from jaxqpso._refine import Refinement
 
     ps = reference.random_problems(seed, count)
     lp = [
@@ -74,6 +80,9 @@ def worker(seed: int, count: int, x64: bool) -> list[dict]:
     settings = {"defaults (16 x 20, refined)": {}} if x64 else SETTINGS
     rows = []
     for label, kw in settings.items():
+        kw = dict(kw)
+        if "refinement" in kw:
+            kw["refine"] = Refinement(**kw.pop("refinement"))
         plan = plan_segments(prob, key=jax.random.key(0), **kw)
         feasible = np.asarray(plan.feasible)
         rows.append(
