@@ -6,9 +6,11 @@ take T = 6 as the reference case and sweep T from ruckig's time-optimal duration
 
 For every T:
 
-* ours: `plan_segments` at its defaults (degree 8, 4 subdivisions, 16 particles, 50 iterations,
-  refinement on), and at degree 10 and degree 3 (the quintic, no free coefficient) for comparison;
-  also degree 8 with `refine=False` (the swarm alone);
+* ours: `plan_segments` at its defaults (degree 8, 4 subdivisions, 16 particles, refinement
+  on) but with 50 swarm iterations for every variant (`NUM_ITERS`; the convergence figure
+  follows the swarm that long, and the committed results were made so), and at degree 10 and
+  degree 3 (the quintic, no free coefficient) for comparison; also degree 8 with
+  `refine=False` (the swarm alone);
 * `reference.hull_lp` (degree 8 and 10, 4 subdivisions): the exact optimum of the same
   conservative model the planner searches;
 * `reference.sampled_lp` (degree 8, 1001 samples): the sampled relaxation, a lower bound on the
@@ -55,6 +57,7 @@ REFERENCE_DURATION = 6.0
 # feasible, sparse towards 3x where every method ties on the boundary acceleration |a0| = 350.
 FACTORS = (1.0, 1.01, 1.02, 1.03, 1.05, 1.075, 1.1, 1.2, 1.3, 1.5, 1.75, 2.0, 2.5, 3.0)
 DEGREE, SUBDIVISIONS = 8, 4  # the planner's defaults
+NUM_ITERS = 50  # swarm iterations of every variant (the planner's default is 20 when refined)
 COMPARE_DEGREES = (10, 3)
 NUM_SAMPLES = 1001
 NUM_INTERVALS = 1000
@@ -95,7 +98,7 @@ def _plans(durations, key, dtype):
     out = {}
     for name, kwargs in variants.items():
         try:
-            plan = plan_segments(problems, key=key, **kwargs)
+            plan = plan_segments(problems, key=key, num_iters=NUM_ITERS, **kwargs)
         except ValueError as err:  # recorded, so that the JSON says what the planner did
             out[name] = {"error": f"{type(err).__name__}: {err}"}
             continue
@@ -207,7 +210,7 @@ def run(key_seed: int = 0, float32: bool = False) -> dict:
             "degree": DEGREE,
             "compare_degrees": list(COMPARE_DEGREES),
             "subdivisions": SUBDIVISIONS,
-            "planner": "plan_segments defaults (16 particles, 50 iterations, iqpso, "
+            "planner": f"plan_segments defaults (16 particles, iqpso, num_iters={NUM_ITERS}, "
             "tie_break 1e-4, refine on)",
             "sampled_lp_samples": NUM_SAMPLES,
             "continuous_intervals": NUM_INTERVALS,
