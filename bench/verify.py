@@ -256,14 +256,14 @@ def verdict(fields, plan, dtype_name: str, index_offset: int = 0) -> dict:
     rounded = {k: np.asarray(np.asarray(fields[k], dtype_name), np.float64) for k in FIELDS}
     meas = check_plans(rounded, plan.coeffs)
     feasible = np.asarray(plan.feasible)
-    outputs = [plan.coeffs, plan.peak_acceleration, plan.peak_bound, plan.max_violation,
-               plan.objective]  # fmt: skip
+    outputs = [plan.coeffs, plan.peak_velocity, plan.peak_acceleration, plan.peak_jerk,
+               plan.max_violation, plan.objective]  # fmt: skip
     finite = np.all([np.all(np.isfinite(x.reshape(len(feasible), -1)), -1) for x in outputs], 0)
     vtol, btol = VIOLATION_TOL[dtype_name], BOUNDARY_TOL[dtype_name]
     bad_limit = feasible & ~(meas["violation"] <= vtol)
     bad_boundary = ~(meas["boundary_error"] <= btol)
-    # The reported max_violation is the hull bound: at least the measured violation (both are
-    # ratios max|x| / limit - 1, compared as ratios to the relative tolerance).
+    # The reported max_violation is the certificate's bound: at least the measured violation
+    # (both are ratios max|x| / limit - 1, compared as ratios to the relative tolerance).
     bad_bound = ~(1.0 + meas["violation"] <= (1.0 + plan.max_violation) * (1.0 + vtol))
     peak = meas["peak_acceleration"]
     peak_err = np.abs(plan.peak_acceleration - peak) / np.maximum(peak, rounded["amax"] * 1e-6)

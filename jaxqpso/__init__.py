@@ -4,7 +4,10 @@ The public API is what this module re-exports; everything else lives in private 
 """
 
 from jaxqpso._bernstein import evaluate, quintic_coeffs
+from jaxqpso._certificate import Certificate
+from jaxqpso._certificate import certify_any as certify
 from jaxqpso._chunked import plan_segments_chunked
+from jaxqpso._exchange import ExchangeSettings
 from jaxqpso._io import (
     InputFileError,
     PlanWriter,
@@ -21,7 +24,13 @@ from jaxqpso._path import PathPlan, plan_path, sample_path
 from jaxqpso._problem import SegmentProblem
 from jaxqpso._pso import PSOState, pso
 from jaxqpso._qpso import qpso
-from jaxqpso._segment import SegmentPlan, default_num_iters, plan_segments
+from jaxqpso._segment import (
+    SegmentPlan,
+    default_num_iters,
+    default_solver,
+    default_tile,
+    plan_segments,
+)
 from jaxqpso._spline import CubicSpline, cubic_spline, evaluate_spline
 from jaxqpso._stewart import (
     HelixMotion,
@@ -41,7 +50,9 @@ from jaxqpso._validate import InvalidInputError, check_key, check_path, check_se
 __version__ = "0.1.0"
 
 __all__ = [
+    "Certificate",
     "CubicSpline",
+    "ExchangeSettings",
     "HelixMotion",
     "InputFileError",
     "InvalidInputError",
@@ -53,11 +64,14 @@ __all__ = [
     "SegmentProblem",
     "StewartPlatform",
     "SwarmState",
+    "certify",
     "check_key",
     "check_path",
     "check_segment_problem",
     "cubic_spline",
     "default_num_iters",
+    "default_solver",
+    "default_tile",
     "deb_better",
     "evaluate",
     "evaluate_spline",

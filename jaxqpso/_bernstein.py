@@ -126,6 +126,64 @@ def gram_matrix(n: int) -> np.ndarray:
 
 
 @functools.cache
+def elevation_matrix(n: int) -> np.ndarray:
+    """(n + 2, n + 1) degree elevation: the same polynomial's coefficients in degree n + 1."""
+    e = np.zeros((n + 2, n + 1))
+    for i in range(n + 2):
+        if i > 0:
+            e[i, i - 1] = i / (n + 1)
+        if i < n + 1:
+            e[i, i] = 1.0 - i / (n + 1)
+    return e
+
+
+@functools.cache
+def family_maps(n: int) -> np.ndarray:
+    """(3, n + 2, n + 1) acceleration coefficients -> acceleration, velocity, jerk, in degree n + 1.
+
+    In normalised time the velocity's coefficients are `integral_matrix(n) @ coeffs` (plus the
+    start velocity in every coefficient) and the jerk's `derivative_matrix(n) @ coeffs`; all
+    three are elevated to the common degree n + 1, so that one basis serves every family.
+    """
+    acc = elevation_matrix(n)
+    vel = integral_matrix(n)
+    jerk = elevation_matrix(n) @ elevation_matrix(n - 1) @ derivative_matrix(n)
+    return np.stack([acc, vel, jerk])
+
+
+@functools.cache
+def derivative_power(n: int, order: int) -> np.ndarray:
+    """(n + 1 - order, n + 1) map from degree-n coefficients to those of the order-th derivative."""
+    out = np.eye(n + 1)
+    for o in range(order):
+        out = derivative_matrix(n - o) @ out
+    return out
+
+
+def basis_matrix(n: int, tau: np.ndarray) -> np.ndarray:
+    """(len(tau), n + 1) degree-n Bernstein basis at the points tau, in float64 NumPy."""
+    tau = np.asarray(tau, np.float64)[:, None]
+    k = np.arange(n + 1)
+    return _binomials(n) * tau**k * (1.0 - tau) ** (n - k)
+
+
+def basis_values(n: int, tau: jax.Array) -> jax.Array:
+    """Degree-n Bernstein basis at tau as a leading axis: (n + 1, *tau.shape).
+
+    Powers are built by repeated multiplication (no `pow`), which is exact at 0 and 1 and
+    cheap on every backend.
+    """
+    one = jnp.ones_like(tau)
+    up = [one]
+    down = [one]
+    for _ in range(n):
+        up.append(up[-1] * tau)
+        down.append(down[-1] * (1.0 - tau))
+    binom = _binomials(n)
+    return jnp.stack([jnp.asarray(binom[k], tau.dtype) * up[k] * down[n - k] for k in range(n + 1)])
+
+
+@functools.cache
 def _binomials(n: int) -> np.ndarray:
     return np.array([comb(n, k) for k in range(n + 1)], dtype=float)
 

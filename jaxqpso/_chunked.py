@@ -86,7 +86,7 @@ def plan_segments_chunked(
     index_offset: int = 0,
     objective_data: Any = None,
     check: bool = True,
-    tile: int = 512,
+    tile: int | None = None,
     **kwargs: Any,
 ):
     """`plan_segments` on a batch too large for one call, chunk by chunk, bitwise the same.
@@ -103,12 +103,13 @@ def plan_segments_chunked(
       index_offset: index of the first segment.
       objective_data: optional pytree with leading axes (*batch,), chunked alongside.
       check: validate the whole batch first (`ValueError` naming field and index).
-      tile: as in `plan_segments`.
+      tile: as in `plan_segments`; None picks `default_tile(chunk_size)`, the tile one call of
+        `chunk_size` segments would use.
       **kwargs: any other `plan_segments` argument (degree, num_particles, ...).
 
     Returns:
       SegmentPlan of NumPy arrays with batch shape (*batch,), equal bit for bit to
-      `plan_segments(problems, key=key, ...)`.
+      `plan_segments(problems, key=key, tile=tile, ...)`.
 
     >>> import jax, numpy as np
     >>> from jaxqpso import SegmentProblem, plan_segments, plan_segments_chunked
@@ -123,6 +124,10 @@ def plan_segments_chunked(
 
     if not (isinstance(chunk_size, int | np.integer) and chunk_size >= 1):
         raise ValueError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
+    if tile is None:
+        from jaxqpso._segment import default_tile
+
+        tile = default_tile(int(chunk_size))
     if not (isinstance(tile, int) and tile >= 1):
         raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
     if check:

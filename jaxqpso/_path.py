@@ -26,16 +26,17 @@ segment become
 
     coeffs = (1 - w) * coeffs_peak + w * coeffs_fit,
 
-where coeffs_peak is the minimum-peak plan of the swarm and coeffs_fit is the closed-form
-least-squares fit to the target at `tracking_points` interior times of the segment, among all
-trajectories with the segment's boundary states (an equality-constrained linear least-squares
-problem in the n - 3 free coefficients, solved exactly per segment). Both meet the boundary
-conditions, so the blend does too and the path stays C2. Peak |a|, the hull bounds of the
-limits and the deviation from the target are convex in the coefficients, so the blend's peak
-acceleration and deviation are at most (1 - w) and w times those of the two ends: w = 0 is the
+where coeffs_peak is the minimum-peak plan of `jaxqpso.plan_segments` and coeffs_fit is the
+closed-form least-squares fit to the target at `tracking_points` interior times of the
+segment, among all trajectories with the segment's boundary states (an equality-constrained
+linear least-squares problem in the n - 3 free coefficients, solved exactly per segment).
+Both meet the boundary conditions, so the blend does too and the path stays C2. Peak |a|, |v|
+and |jerk| and the deviation from the target are convex in the coefficients, so the blend's
+peaks and deviation are at most (1 - w) and w times those of the two ends: w = 0 is the
 paper's minimum-peak plan, w = 1 follows the target (to about 1e-12 mm for the Stewart example
 at 40 samples) at the price of the target's own acceleration peaks, and where both ends are
-feasible every blend is. The limits of the result are certified again on the subdivided hulls.
+feasible every blend is. The limits of the result are certified again in continuous time
+(`_certificate`).
 
 A user objective of the trajectory can also be given to the swarm (`objective=callable`,
 passed to `jaxqpso.plan_segments`). We tried peak + w * deviation there first: on the Stewart
@@ -56,19 +57,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxqpso._bernstein import (
-    _matvec,
     affine_parametrisation,
     bernstein_basis,
     bernstein_eval,
     evaluate,
     integral_matrix,
-    jerk_coeffs,
-    max_abs,
     particular_coeffs,
     position_coeffs,
-    subdivision_matrix,
-    velocity_coeffs,
 )
+from jaxqpso._certificate import certify_any
 from jaxqpso._problem import SegmentProblem
 from jaxqpso._segment import plan_segments
 from jaxqpso._spline import cubic_spline
@@ -139,38 +136,21 @@ def tracking_fit(
     return coeffs.at[..., 0].set(problems.a0).at[..., -1].set(problems.a1)
 
 
-def hull_violation(problems: SegmentProblem, coeffs: jax.Array, subdivisions: int = 4):
-    """Largest relative limit violation on the subdivided Bernstein hulls, clipped at 0.
+def certified_violation(problems: SegmentProblem, coeffs: jax.Array):
+    """Largest relative limit violation of planned segments in continuous time, clipped at 0.
 
-    max(|v|/vmax, |a|/amax, |jerk|/jmax) - 1 over the control points of `subdivisions` equal
-    pieces, the certificate of `jaxqpso.plan_segments`: 0 means every limit holds for every t.
+    max(|v|/vmax, |a|/amax, |jerk|/jmax) - 1 over every t in [0, T], from the certificate of
+    `jaxqpso.plan_segments` (`_certificate`): 0 means every limit holds for every t.
 
     Args:
       problems: SegmentProblem, batch shape (*batch,).
       coeffs: (*batch, n + 1) acceleration coefficients.
-      subdivisions: number of pieces (static).
 
     Returns:
-      (*batch,) violation >= 0.
+      (*batch,) violation >= 0 and the certified peak |a| (*batch,).
     """
-    n = coeffs.shape[-1] - 1
-    batch = coeffs.shape[:-1]
-    problems = SegmentProblem(
-        *(jnp.broadcast_to(jnp.asarray(f, coeffs.dtype), batch) for f in problems)
-    )
-    parts = (
-        (_matvec(subdivision_matrix(n, subdivisions), coeffs), problems.amax),
-        (
-            _matvec(subdivision_matrix(n + 1, subdivisions), velocity_coeffs(problems, coeffs)),
-            problems.vmax,
-        ),
-        (
-            _matvec(subdivision_matrix(n - 1, subdivisions), jerk_coeffs(problems, coeffs)),
-            problems.jmax,
-        ),
-    )
-    ratio = [jnp.max(jnp.abs(h), axis=-1) / jnp.asarray(lim, coeffs.dtype) for h, lim in parts]
-    return jnp.maximum(jnp.maximum(jnp.maximum(ratio[0], ratio[1]), ratio[2]) - 1.0, 0.0)
+    cert = certify_any(problems, coeffs)
+    return cert.max_violation, cert.peak_acceleration
 
 
 def via_states(
@@ -299,7 +279,6 @@ def plan_path(
         raise ValueError("tracking > 0 needs target, a function t -> target positions (N, J)")
     defaults = inspect.signature(plan_segments).parameters
     degree = options.get("degree", defaults["degree"].default)
-    subdivisions = options.get("subdivisions", defaults["subdivisions"].default)
     if tracking < 1:
         segments = plan_segments(problems, key=key, **options)
         coeffs = segments.coeffs
@@ -319,8 +298,7 @@ def plan_path(
         goal = jnp.moveaxis(goal.reshape(num_segments, tracking_points, num_joints), 1, 2)
         fit = tracking_fit(problems, tau, goal, degree=degree)
         coeffs = fit if tracking == 1 else (1 - tracking) * coeffs + tracking * fit
-        violation = hull_violation(problems, coeffs, subdivisions)
-        peak = max_abs(coeffs)
+        violation, peak = certified_violation(problems, coeffs)
         objective = peak
     else:
         violation, peak = segments.max_violation, segments.peak_acceleration

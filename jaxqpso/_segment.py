@@ -1,21 +1,23 @@
-"""Batched segment planning: the Bernstein model of Section 3 solved by a swarm (paper, Section 4).
+"""Batched segment planning: the Bernstein model of Section 3, the exact LP and the swarm.
 
-Each segment is normalised before the search, so that one compiled programme serves scales from
-1e-3 to 1e3 units:
+Each segment takes a joint from {p0, v0, a0} to {p1, v1, a1} in a given time with its
+acceleration a Bernstein polynomial of degree n (paper, Section 3). Its coefficients are
+b = b_p + N z (`_bernstein.affine_parametrisation`): b_p meets the four boundary conditions and
+N spans the coefficients that leave them unchanged, so the boundary conditions hold by
+construction and every solver searches z in R^(n - 3).
 
-* time by the duration T (tau = t / T);
-* acceleration by a per-segment scale U: the certified peak of the minimum-norm trajectory when
-  that trajectory is feasible (any better trajectory has a smaller peak), else amax.
+Three solvers (`solver`):
 
-In normalised units the coefficients are b = coeffs / U = b_p + N z (see
-`_bernstein.affine_parametrisation`): b_p meets the four boundary conditions, N spans the
-coefficients that leave them unchanged, and the swarm searches z in R^(n - 3). The boundary
-conditions therefore hold by construction, never by penalty.
+* "exact": the peak objectives are a linear programme, solved by `_exchange` (a batched dual
+  simplex with continuous-time exchange; `_exact` scales it and differentiates it);
+* "swarm": the paper's IQPSO (`_minimize`) on the normalised model, its limits measured on the
+  Bernstein coefficients of `subdivisions` equal sub-intervals (convex hulls); the integral and
+  custom objectives use it alone;
+* "swarm+exact" (the default for the peak objectives): both, and of the two plans the one that
+  Deb's rules prefer on the certified objective and violation.
 
-Limits and the peak objective are measured on the Bernstein coefficients of `subdivisions` equal
-sub-intervals (convex-hull property): every limit that holds on those coefficients holds for every
-t in [0, T], which is what `feasible=True` certifies. All those coefficients are one fixed linear
-map of z per degree, h = h0 + M z, so a fitness evaluation is a small matrix-vector product.
+Whatever the solver, the returned plan's limits are proved in continuous time by
+`_certificate`, and `feasible=True` rests on that proof alone.
 """
 
 from __future__ import annotations
@@ -29,38 +31,50 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxqpso import _bernstein as bz
+from jaxqpso import _certificate
+from jaxqpso._exact import MARGIN, PEAK_OBJECTIVES, exact_coeffs
+from jaxqpso._exchange import ExchangeSettings
 from jaxqpso._problem import SegmentProblem
-from jaxqpso._refine import Refinement, refine_peak_batch
 from jaxqpso._swarm_common import deb_better
 from jaxqpso._validate import BOUNDARY_RTOL
 
 OBJECTIVES = ("peak_acceleration", "peak_jerk", "acceleration_squared", "jerk_squared")
-_REFINED = ("peak_acceleration", "peak_jerk")  # the objectives the barrier refinement applies to
+SOLVERS = ("swarm+exact", "exact", "swarm")
+DEFAULT_DEGREE = 10
+DEFAULT_EXACT = ExchangeSettings()
 
 
 class SegmentPlan(NamedTuple):
     """Planned segments; every field has the problems' batch shape (*batch,) leading.
 
+    The peaks and violations are those of the continuous-time certificate (`_certificate`):
+    upper bounds on max |v(t)|, |a(t)|, |jerk(t)| over [0, T] that equal the true maxima up to
+    rounding wherever each maximum is isolated (measured: <= 2e-9 relative at the 99th
+    percentile for velocity and acceleration, 2.3e-5 for jerk, README).
+
     Attributes:
       coeffs: (*batch, degree + 1) acceleration Bernstein coefficients (public convention,
         `jaxqpso.evaluate`).
-      peak_acceleration: (*batch,) max over t in [0, T] of |a(t)|, in continuous time (grid
-        bracketing plus Newton polish; relative error below 1e-6 in float64).
-      peak_bound: (*batch,) the certified upper bound on |a(t)| from the subdivided control
-        polygon, the quantity the swarm minimises for the default objective.
-      max_violation: (*batch,) the largest relative limit violation max(|v|/vmax, |a|/amax,
-        |jerk|/jmax) - 1 on the subdivided control polygons, clipped at 0. It is an upper bound on
-        the continuous-time violation.
+      peak_velocity, peak_acceleration, peak_jerk: (*batch,) certified maxima of |v|, |a|,
+        |jerk|.
+      velocity_violation, acceleration_violation, jerk_violation: (*batch,) relative excess of
+        each certified maximum over its limit (peak / limit - 1), clipped at 0.
+      max_violation: (*batch,) the largest of the three.
       feasible: (*batch,) bool, `max_violation == 0`: every limit holds for every t in [0, T].
-      objective: (*batch,) the minimised objective in physical units (for the peak objectives,
-        the certified bound, without the tie-break term).
-      history: (*batch, num_iters) best-so-far fitness, in the objective's physical units.
-      history_violation: (*batch, num_iters) best-so-far relative violation.
+      objective: (*batch,) the minimised objective in physical units (for the peak objectives
+        the certified peak, without the tie-break term).
+      history: (*batch, num_iters) the swarm's best-so-far fitness in physical units (empty for
+        solver="exact").
+      history_violation: (*batch, num_iters) the swarm's best-so-far relative violation.
     """
 
     coeffs: jax.Array
+    peak_velocity: jax.Array
     peak_acceleration: jax.Array
-    peak_bound: jax.Array
+    peak_jerk: jax.Array
+    velocity_violation: jax.Array
+    acceleration_violation: jax.Array
+    jerk_violation: jax.Array
     max_violation: jax.Array
     feasible: jax.Array
     objective: jax.Array
@@ -164,22 +178,9 @@ def _objective_parts(objective, n: int, pieces: int):
     raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, got {objective!r}")
 
 
-def _plan_tile(
-    problems: SegmentProblem,
-    key: jax.Array,
-    index_offset: jax.Array,
-    objective_data: Any,
-    *,
-    degree: int,
-    objective: str | Callable,
-    num_particles: int,
-    num_iters: int,
-    subdivisions: int,
-    method: str,
-    tie_break: float,
-    refine: Refinement | None,
-    options: tuple,
-) -> SegmentPlan:
+def _swarm_tile(problems, key, index_offset, objective_data, *, degree, objective, num_particles,
+                num_iters, subdivisions, method, tie_break, options):
+    """The swarm's plans of a (B,) tile: coefficients (B, n + 1), history and its violation."""
     from jaxqpso._minimize import minimize
 
     n, pieces = degree, subdivisions
@@ -206,8 +207,7 @@ def _plan_tile(
             return primary(a, b)
 
     def fitness(z, args):
-        # One particle: hull rows h = h0 + M z and coefficients b = bp + N z, unrolled per row
-        # (`_bernstein.affine_rows`), so the swarm's evaluations fuse into one vectorised loop.
+        # One particle: hull rows h = h0 + M z and coefficients b = bp + N z.
         m, prob, data = args
         a = [jnp.abs(x) for x in bz.affine_rows(null_hull, z, m.h0)]
 
@@ -217,7 +217,6 @@ def _plan_tile(
         f = objective_fn(a, b, m, prob, data)
         if secondary is not None and tie_break > 0:
             # Tie-break: among trajectories of (nearly) equal peak prefer the smallest RMS value.
-            # It moves the optimum of the peak by at most a factor (1 + tie_break).
             f = f + tie_break * secondary(b)
         # Relative violation max_r |h_r| / limit_r - 1, clipped at 0 (the limits of Eq. 40-41).
         ratio = bz.running_max([x * m.inv_limit[..., r] for r, x in enumerate(a)])
@@ -232,16 +231,8 @@ def _plan_tile(
 
     def solve(k, m, prob, data):
         return minimize(
-            fitness,
-            -radius,
-            radius,
-            key=k,
-            method=method,
-            num_particles=num_particles,
-            num_iters=num_iters,
-            args=(m, prob, data),
-            x0=x0,
-            **dict(options),
+            fitness, -radius, radius, key=k, method=method, num_particles=num_particles,
+            num_iters=num_iters, args=(m, prob, data), x0=x0, **dict(options),
         )
 
     if d == 0:
@@ -251,52 +242,135 @@ def _plan_tile(
         )
     else:
         res = jax.vmap(solve)(keys, model, problems, objective_data)
-    z = res.x
-    if d > 0 and refine is not None and not callable(objective) and objective in _REFINED:
-        z = _refined(z, model, problems, objective_data, fitness, lay, objective, tie_break, refine)
+    # The swarm is not differentiated: its z is held fixed (README, "Derivatives").
+    z = jax.lax.stop_gradient(res.x)
     b = model.bp + bz._matvec(lay.null, z)
     coeffs = b * model.scale[:, None]
-    # The boundary accelerations are coefficients themselves: make them exact.
     coeffs = coeffs.at[:, 0].set(problems.a0).at[:, -1].set(problems.a1)
-    h = model.h0 + bz._matvec(null_hull, z)
-    violation = jnp.max(jnp.maximum(jnp.abs(h) * model.inv_limit - 1.0, 0.0), axis=-1)
-    kind0 = jnp.asarray(lay.kind == 0)[None, :]
-    peak_bound = jnp.max(jnp.where(kind0, jnp.abs(h), 0.0), axis=-1) * model.scale
+    factor = jax.lax.stop_gradient(to_physical(model))[:, None]
+    history = jax.lax.stop_gradient(res.history) * factor
+    return coeffs, history, jax.lax.stop_gradient(res.history_violation)
+
+
+def objective_value(problems, coeffs, cert, objective, objective_data):
+    """(B,) objective of planned (B,) segments in physical units (peaks: the certified ones)."""
+    n = coeffs.shape[-1] - 1
     if callable(objective):
-        obj = jax.vmap(lambda z_, a_: fitness(z_, a_)[0])(z, (model, problems, objective_data))
+        return jax.vmap(objective)(coeffs, problems, objective_data)
+    if objective == "peak_acceleration":
+        return cert.peak_acceleration
+    if objective == "peak_jerk":
+        return cert.peak_jerk
+    gram = bz.gram_matrix(n)
+    if objective == "acceleration_squared":  # integral of a^2 dt = T c'Gc
+        return problems.duration * bz.quadratic_form(gram, [coeffs[:, k] for k in range(n + 1)])
+    # jerk_squared: integral of (da/dtau / T)^2 T dtau = c'D'GDc / T
+    deriv = bz.derivative_matrix(n)
+    gram_j = deriv.T @ bz.gram_matrix(n - 1) @ deriv
+    return bz.quadratic_form(gram_j, [coeffs[:, k] for k in range(n + 1)]) / problems.duration
+
+
+def _where_rows(take, a, b):
+    return jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b)
+
+
+def _benign(problems: SegmentProblem, valid: jax.Array) -> SegmentProblem:
+    """Invalid rows replaced by a zero move at unit limits (their plans are discarded)."""
+    safe = dict(p0=0.0, v0=0.0, a0=0.0, p1=0.0, v1=0.0, a1=0.0, duration=1.0, vmax=1.0,
+                amax=1.0, jmax=1.0)
+    return SegmentProblem(*(jnp.where(valid, f, jnp.asarray(safe[name], f.dtype))
+                            for name, f in zip(SegmentProblem._fields, problems, strict=True)))
+
+
+def _plan_tile(
+    problems: SegmentProblem,
+    key: jax.Array,
+    index_offset: jax.Array,
+    objective_data: Any,
+    *,
+    degree: int,
+    objective: str | Callable,
+    solver: str,
+    num_particles: int,
+    num_iters: int,
+    subdivisions: int,
+    method: str,
+    tie_break: float,
+    margin: float,
+    exact: ExchangeSettings,
+    options: tuple,
+) -> SegmentPlan:
+    """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules."""
+    dtype = problems.duration.dtype
+    valid = _valid_rows(problems)
+    safe = _benign(problems, valid)
+    batch = problems.duration.shape[0]
+    plans = []
+    if solver in ("swarm", "swarm+exact"):
+        coeffs, history, history_v = _swarm_tile(
+            safe, key, index_offset, objective_data, degree=degree, objective=objective,
+            num_particles=num_particles, num_iters=num_iters, subdivisions=subdivisions,
+            method=method, tie_break=tie_break, options=options,
+        )
+        plans.append(coeffs)
     else:
-        rows = [jnp.abs(h[:, r]) for r in range(h.shape[1])]
-        cols = [b[:, k] for k in range(b.shape[1])]
-        obj = primary(rows, lambda: cols) * to_physical(model)
-    factor = to_physical(model)[:, None]
+        history = jnp.zeros((batch, 0), dtype)
+        history_v = jnp.zeros((batch, 0), dtype)
+    if solver in ("exact", "swarm+exact"):
+        plans.append(exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
+                                  margin=margin, settings=exact))
+    # One certificate call for every candidate (side by side on the batch axis).
+    count = len(plans)
+    both = SegmentProblem(*(jnp.concatenate([f] * count) for f in safe))
+    stacked = jnp.concatenate(plans, axis=0)
+    cert_all = _certificate.certify(both, stacked)
+    data_all = jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * count), objective_data)
+    obj_all = objective_value(both, stacked, cert_all, objective, data_all)
+    best = None
+    for i in range(count):
+        rows = slice(i * batch, (i + 1) * batch)
+        cand = jax.tree_util.tree_map(lambda x, r=rows: x[r], (stacked, cert_all, obj_all))
+        if best is None:
+            best = cand
+        else:
+            f_new = jax.lax.stop_gradient(cand[2])
+            f_old = jax.lax.stop_gradient(best[2])
+            take = deb_better(f_new, cand[1].max_violation, f_old, best[1].max_violation)
+            best = jax.tree_util.tree_map(functools.partial(_where_rows, take), cand, best)
+    coeffs, cert, obj = best
     plan = SegmentPlan(
         coeffs=coeffs,
-        peak_acceleration=bz.max_abs(coeffs),
-        peak_bound=peak_bound,
-        max_violation=violation,
-        feasible=violation <= 0,
+        peak_velocity=cert.peak_velocity,
+        peak_acceleration=cert.peak_acceleration,
+        peak_jerk=cert.peak_jerk,
+        velocity_violation=cert.velocity_violation,
+        acceleration_violation=cert.acceleration_violation,
+        jerk_violation=cert.jerk_violation,
+        max_violation=cert.max_violation,
+        feasible=cert.feasible,
         objective=obj,
-        history=res.history * factor,
-        history_violation=res.history_violation,
+        history=history,
+        history_violation=history_v,
     )
-    return _sanitised(plan, _valid_rows(problems))
+    return _sanitised(plan, valid)
 
 
 _STATIC = (
     "degree",
     "objective",
+    "solver",
     "num_particles",
     "num_iters",
     "subdivisions",
     "method",
     "tie_break",
-    "refine",
+    "margin",
+    "exact",
     "options",
 )
 
 
-@functools.partial(jax.jit, static_argnames=("tile", *_STATIC))
-def _plan_flat(
+def _plan_flat_impl(
     problems: SegmentProblem, key, index_offset, objective_data, *, tile: int, **static
 ) -> SegmentPlan:
     """Plan (B,) segments, B a multiple of `tile`, as a sequence of fixed-size tiles.
@@ -321,6 +395,24 @@ def _plan_flat(
     xs = (jax.tree_util.tree_map(split, problems), jax.tree_util.tree_map(split, objective_data))
     plans = jax.lax.map(one, (*xs, offsets))
     return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
+
+
+# XLA:CPU's newer fusion emitters (jaxlib 0.10) run the solver's small batch-minor kernels
+# about 3x slower than the legacy emitters; on the CPU the tile programme is compiled with the
+# legacy ones (the plain twin, without options, is what other backends compile; both give the
+# same plans, tests/test_kernels.py). Inside a caller's own `jax.jit` the caller's options apply.
+_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_plan_flat_plain = jax.jit(_plan_flat_impl, static_argnames=("tile", *_STATIC))
+_plan_flat_cpu = jax.jit(
+    _plan_flat_impl, static_argnames=("tile", *_STATIC), compiler_options=_CPU_OPTIONS
+)
+
+
+def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
+    leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
+    nested = any(isinstance(x, jax.core.Tracer) for x in leaves)  # options are top-level only
+    fn = _plan_flat_cpu if jax.default_backend() == "cpu" and not nested else _plan_flat_plain
+    return fn(problems, key, index_offset, objective_data, tile=tile, **static)
 
 
 def padded_size(batch: int, tile: int) -> int:
@@ -386,123 +478,131 @@ def _sanitised(plan: SegmentPlan, valid: jax.Array) -> SegmentPlan:
         keep = valid.reshape(valid.shape + (1,) * (x.ndim - 1)) & jnp.isfinite(x)
         return jnp.where(keep, x, bad_value)
 
-    violation = clean(plan.max_violation, inf)
-    return SegmentPlan(
-        coeffs=clean(plan.coeffs, 0.0),
-        peak_acceleration=clean(plan.peak_acceleration, inf),
-        peak_bound=clean(plan.peak_bound, inf),
-        max_violation=violation,
-        feasible=plan.feasible & valid & (violation <= 0),
-        objective=clean(plan.objective, inf),
-        history=clean(plan.history, inf),
-        history_violation=clean(plan.history_violation, inf),
-    )
+    out = {name: clean(getattr(plan, name), inf) for name in plan._fields
+           if name not in ("coeffs", "feasible")}
+    out["coeffs"] = clean(plan.coeffs, 0.0)
+    out["feasible"] = plan.feasible & valid & (out["max_violation"] <= 0)
+    return SegmentPlan(**out)
 
 
-def _refined(z, model, problems, data, fitness, lay, objective, tie_break, settings):
-    """Barrier refinement of each swarm's best (`_refine`), kept where Deb's rules prefer it."""
-    null_hull = lay.rows @ lay.null
-    which = 0 if objective == "peak_acceleration" else 2
-    objective_rows = lay.kind == which
-    n = lay.null.shape[0] - 1
-    gram = bz.gram_matrix(n)
-    if objective == "peak_jerk":
-        deriv = bz.derivative_matrix(n)
-        gram = deriv.T @ bz.gram_matrix(n - 1) @ deriv
-    # Tie-break of the refinement: w * b'Gb with b = bp + N z, i.e. z'(N'GN)z + 2 (N'G bp).z.
-    quad = 2.0 * tie_break * (lay.null.T @ gram @ lay.null)
-    lin = 2.0 * tie_break * bz._matvec(lay.null.T @ gram, model.bp)
-    z_ref = refine_peak_batch(
-        z, model.h0, null_hull, model.inv_limit, objective_rows, quad, lin, settings
-    )
-    args = (model, problems, data)
-    f_s, v_s = jax.vmap(fitness)(z, args)
-    f_r, v_r = jax.vmap(fitness)(z_ref, args)
-    better = deb_better(f_r, v_r, f_s, v_s)
-    return jnp.where(better[:, None], z_ref, z)
+def default_solver(objective: str | Callable = "peak_acceleration") -> str:
+    """The solver `plan_segments` uses when `solver` is None.
+
+    >>> default_solver(), default_solver("jerk_squared")
+    ('swarm+exact', 'swarm')
+    """
+    return "swarm+exact" if _is_peak(objective) else "swarm"
 
 
-def default_num_iters(objective: str | Callable = "peak_acceleration", refine: Any = True) -> int:
+def _is_peak(objective) -> bool:
+    return not callable(objective) and objective in PEAK_OBJECTIVES
+
+
+SWARM_ITERS_WITH_EXACT = 8  # the swarm's budget beside the exact solver (README, "Solvers")
+
+
+def default_num_iters(
+    objective: str | Callable = "peak_acceleration", solver: str | None = None
+) -> int:
     """The swarm iterations `plan_segments` runs when `num_iters` is None.
 
-    With a peak objective and the refinement on, the barrier solve of the linear programme
-    finishes from the swarm's best and the swarm is a warm start: on the seeded random sets
-    its gap to the exact optimum is the same from 20 iterations as from 50 (README). Every
-    other objective is searched by the swarm alone and gets 50.
+    Beside the exact solver (solver="swarm+exact") the swarm is the paper's pipeline kept as a
+    second candidate, and the exact plan does not start from it (a dual method starts from a
+    dual-feasible basis): on the seeded sets the exact plan is the one chosen for every
+    feasible problem, so the swarm gets a small budget, 8 iterations. Alone it gets 50.
 
-    >>> default_num_iters(), default_num_iters("jerk_squared"), default_num_iters(refine=False)
-    (20, 50, 50)
+    >>> default_num_iters(), default_num_iters("jerk_squared"), default_num_iters(solver="exact")
+    (8, 50, 0)
     """
-    refined = bool(refine) and not callable(objective) and objective in _REFINED
-    return 20 if refined else 50
+    solver = default_solver(objective) if solver is None else solver
+    return {"swarm+exact": SWARM_ITERS_WITH_EXACT, "exact": 0, "swarm": 50}[solver]
+
+
+MAX_TILE = 512
+
+
+def default_tile(batch: int) -> int:
+    """Segments per compiled tile for a batch: the smallest power of two >= batch, up to 512.
+
+    Small batches are planned untiled (one segment costs one padded to 2, not a whole tile);
+    large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU: 3.0k segments/s at 128,
+    3.8k at 512, 3.2k at 2,048).
+
+    >>> default_tile(1), default_tile(100), default_tile(10_000)
+    (2, 128, 512)
+    """
+    return int(min(MAX_TILE, max(2, 1 << max(0, int(batch) - 1).bit_length())))
 
 
 def plan_segments(
     problems: SegmentProblem,
     *,
     key: jax.Array,
-    degree: int = 8,
+    degree: int = DEFAULT_DEGREE,
     objective: str | Callable = "peak_acceleration",
+    solver: str | None = None,
     num_particles: int = 16,
     num_iters: int | None = None,
     subdivisions: int = 4,
     method: str = "iqpso",
-    tie_break: float = 1e-4,
-    refine: bool | Refinement = True,
+    tie_break: float = 1e-5,
+    margin: float = MARGIN,
+    exact: ExchangeSettings = DEFAULT_EXACT,
     index_offset: int = 0,
     objective_data: Any = None,
     check: bool = True,
-    tile: int = 512,
+    tile: int | None = None,
     **options,
 ) -> SegmentPlan:
-    """Plan a batch of segments in one compiled call (paper, Eq. 36-44, solved by IQPSO).
+    """Plan a batch of segments in one compiled call (paper, Eq. 36-44).
 
     Each segment takes a joint from {p0, v0, a0} to {p1, v1, a1} in `duration`, with the
     acceleration a degree-`degree` Bernstein polynomial, minimising `objective` subject to
-    |v| <= vmax, |a| <= amax and |jerk| <= jmax for every t in [0, T]. Constraint handling follows
-    Deb's rules, so an infeasible segment returns the plan of smallest violation found.
+    |v| <= vmax, |a| <= amax and |jerk| <= jmax for every t in [0, T]. A segment with no
+    feasible plan gets the plan of smallest relative violation found, with `feasible=False`.
 
     Args:
       problems: SegmentProblem with any batch shape (*batch,); scalars broadcast.
-      key: a PRNG key. Segment i (in C order over the batch) uses
-        `fold_in(key, index_offset + i)`, so a plan depends only on its problem, the key and its
-        index: the same in any batch size or chunking.
-      degree: Bernstein degree n >= 3 of the acceleration (n - 3 free coefficients; n = 3 is the
-        classic quintic). Default 8: on the seeded random set it is feasible in the model for
-        97.7 % of problems (degree 7: 97.3 %, 10: 98.0 %) at 5 free coefficients; README
-        gives the measurements.
+      key: a PRNG key for the swarm. Segment i (in C order over the batch) uses
+        `fold_in(key, index_offset + i)`, so a plan depends only on its problem, the key and
+        its index. The exact solver uses no randomness.
+      degree: Bernstein degree n >= 4 of the acceleration (n - 3 free coefficients). Default 10:
+        the lowest degree whose optimum is within 10 % of the best any jerk-limited profile can
+        do at the median (8.7 %; degree 8: 13.8 %, 12: 6.4 %), README.
       objective: "peak_acceleration" (the paper's Eq. 36, default), "peak_jerk",
-        "acceleration_squared" (integral of a^2 dt), "jerk_squared" (integral of jerk^2 dt), or a
-        JAX function `f(coeffs, problem, data) -> scalar` of one segment's (n + 1,) coefficients,
-        its scalar SegmentProblem and its slice of `objective_data`.
-      num_particles, num_iters: swarm size and iterations. `num_iters=None` picks
-        `default_num_iters(objective, refine)`: 20 where the refinement finishes the search (the
-        peak objectives with `refine` on; more iterations do not change its result, README),
-        else 50.
-      subdivisions: number of equal sub-intervals on which the convex-hull bounds are taken.
+        "acceleration_squared" (integral of a^2 dt), "jerk_squared" (integral of jerk^2 dt), or
+        a JAX function `f(coeffs, problem, data) -> scalar` of one segment's (n + 1,)
+        coefficients, its scalar SegmentProblem and its slice of `objective_data`.
+      solver: "swarm+exact", "exact" (peak objectives only) or "swarm"; None picks
+        `default_solver(objective)` (module docstring).
+      num_particles, num_iters: the swarm's size and iterations; `num_iters=None` picks
+        `default_num_iters(objective, solver)`.
+      subdivisions: sub-intervals on which the swarm's fitness takes convex-hull bounds.
       method: swarm method passed to `jaxqpso.minimize` ("iqpso", "qpso" or "pso").
-      tie_break: weight of the RMS acceleration (RMS jerk for "peak_jerk") added to the peak
-        objectives; many trajectories can share the optimal peak (the paper's Table 1 case),
-        and this picks the smoothest. 0 disables it.
-      refine: finish each swarm's best with a barrier (interior-point) solve of the linear
-        programme (`jaxqpso._refine`), kept only where Deb's rules prefer it; applies to the peak
-        objectives. True uses the default `Refinement()` settings, False disables it.
+      tie_break: weight of the secondary term. The exact solver minimises the peak plus
+        tie_break times the other peak (peak jerk for "peak_acceleration", peak acceleration
+        for "peak_jerk", in normalised units), the swarm adds tie_break times the RMS value;
+        many trajectories share the optimal peak (the paper's Table 1 case) and this picks a
+        smooth one. 0 disables it.
+      margin: relative shrink of the limits inside the exact solve, so that its last
+        continuous-time error lies inside them and the certificate proves the plan (`_exact`).
+      exact: `ExchangeSettings` of the exact solver.
       index_offset: index of the first segment, for chunked planning.
       objective_data: optional pytree with leading axes (*batch,) passed to a callable objective.
       check: validate concrete inputs first (`ValueError` naming field and index).
-      tile: segments per compiled tile (static). The batch is padded to whole tiles (at most
-        1/8 extra beyond the last tile) and planned tile after tile, so plans are bitwise
-        the same in any batch size, chunking (`plan_segments_chunked`) or sharding: inputs
-        whose arrays carry a `NamedSharding` over the batch axis are planned where they lie and
-        the outputs keep that sharding. Larger tiles amortise per-operation overhead; smaller
-        ones cut the padding of small batches. Inside your own `jax.vmap` (one segment per
-        call, e.g. an outer optimisation over durations) pass a small tile such as 2, or every
-        call pads its one segment to a whole tile. `tile=1` runs as 2 (an XLA:CPU
-        compilation problem with all-size-1 batch axes).
+      tile: segments per compiled tile (static); None picks `default_tile(batch)`. The batch is
+        padded to whole tiles and planned tile after tile. Within one tile size plans are
+        bitwise the same in any batch size, chunking (`plan_segments_chunked`) or sharding;
+        across tile sizes XLA may vectorise differently and plans agree to rounding (tested:
+        1e-5 relative in float32, 1e-9 in float64).
       **options: passed to the swarm method (see `jaxqpso.iqpso`).
 
     Returns:
       SegmentPlan with batch shape (*batch,).
+
+    Derivatives: `jax.grad` and `jax.jacfwd` of the plan with respect to the problem data go
+    through the exact solve by implicit differentiation (`_exact`); the swarm's plan is
+    differentiated with its free coefficients held fixed.
 
     >>> import jax
     >>> from jaxqpso import SegmentProblem, plan_segments
@@ -511,12 +611,29 @@ def plan_segments(
     >>> bool(plan.feasible), round(float(plan.peak_acceleration))
     (True, 350)
     """
+    if solver is None:
+        solver = default_solver(objective)
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if "exact" in solver and not _is_peak(objective):
+        raise ValueError(
+            f"solver={solver!r} needs a peak objective {PEAK_OBJECTIVES}; the integral and "
+            f"custom objectives are solved by solver='swarm', got objective={objective!r}"
+        )
+    if not callable(objective) and objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, got {objective!r}")
     if num_iters is None:
-        num_iters = default_num_iters(objective, refine)
+        num_iters = default_num_iters(objective, solver)
+    if degree < 4 and "exact" in solver:
+        raise ValueError(f"degree must be >= 4 for solver={solver!r}, got {degree}")
     if degree < 3:
         raise ValueError(f"degree must be >= 3, got {degree}")
     if subdivisions < 1:
         raise ValueError(f"subdivisions must be >= 1, got {subdivisions}")
+    if not 0.0 <= margin < 0.1:
+        raise ValueError(f"margin must lie in [0, 0.1), got {margin}")
+    if "swarm" in solver and num_iters < 1:
+        raise ValueError(f"num_iters must be >= 1 for solver={solver!r}, got {num_iters}")
     from jaxqpso import _chunked
 
     sharding = _chunked.batch_sharding(SegmentProblem(*problems))
@@ -530,15 +647,19 @@ def plan_segments(
     data = jax.tree_util.tree_map(
         lambda x: jnp.reshape(x, (-1,) + jnp.shape(x)[len(batch) :]), objective_data
     )
+    if tile is None:
+        tile = default_tile(flat.duration.shape[0])
     static = dict(
         degree=degree,
         objective=objective,
+        solver=solver,
         num_particles=num_particles,
-        num_iters=num_iters,
+        num_iters=num_iters if "swarm" in solver else 0,
         subdivisions=subdivisions,
         method=method,
         tie_break=float(tie_break),
-        refine=(Refinement() if refine is True else (refine or None)),
+        margin=float(margin),
+        exact=exact,
         options=tuple(sorted(options.items())),
     )
     if sharding is not None and len(batch) == 1:
@@ -553,7 +674,7 @@ def plan_flat(problems, key, index_offset, data, *, tile: int, **static) -> Segm
     if not (isinstance(tile, int) and tile >= 1):
         raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
     # tile=1 runs as tile=2: with every batch axis of size 1, XLA:CPU (jaxlib 0.10) exhausts
-    # memory compiling the row-unrolled fitness and the process is killed.
+    # memory compiling the row-unrolled swarm fitness and the process is killed.
     tile = max(tile, 2)
     count = problems.duration.shape[0]
     size = padded_size(count, tile)

@@ -4,7 +4,7 @@ scale, determinism.
 Every check of a plan here is independent of the planner's own arithmetic: limits, boundary
 conditions and peaks are measured by the float64 NumPy evaluator of bench/verify.py (dense grid
 plus golden-section search, written from the model's definition), and least violations are
-compared with the exact linear programme `jaxqpso.reference.hull_lp`.
+compared with the dense-grid linear programme `jaxqpso.reference.sampled_lp` (HiGHS).
 
 Tolerances (the guarantee stated in README, "Guarantees"): a plan with feasible=True meets every
 limit up to a relative 1e-5 in float32 and 1e-9 in float64, and its boundary conditions hold to
@@ -194,8 +194,8 @@ def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free():
 def test_too_short_durations_give_the_least_violation(dtype, request):
     """Durations 0.5 x ruckig's time-optimal one have no trajectory meeting the limits. The
     planner's max_violation must not be below the exact least violation of its own model
-    (hull_lp, degree 8, 4 subdivisions: the defaults) by more than rounding (1e-6 relative,
-    1e-5 in float32), and must be within 1e-3 relative above it (measured: at most 4e-5)."""
+    (the dense-grid LP at the default degree 10, a relaxation, so a lower bound) by more than
+    rounding (1e-6 relative, 1e-5 in float32), and must be within 1e-3 relative above it."""
     if dtype == "float64":
         request.getfixturevalue("x64")
     ps = reference.random_problems(3, 8)
@@ -206,7 +206,8 @@ def test_too_short_durations_give_the_least_violation(dtype, request):
     assert not plan.feasible.any()
     seen = {k: np.asarray(np.asarray(rows[k], dtype), np.float64) for k in FIELDS}
     least = np.array(
-        [reference.hull_lp({k: seen[k][i] for k in FIELDS}, 8, 4).max_violation for i in range(8)]
+        [reference.sampled_lp({k: seen[k][i] for k in FIELDS}, 10).max_violation
+         for i in range(8)]
     )
     assert np.all(least > 0.5)  # the case is what it claims: far from feasible
     rtol = 1e-5 if dtype == "float32" else 1e-6
@@ -232,7 +233,7 @@ def scaled(problem, length, time):
 
 _UNIT = dict(p0=0.0, v0=0.0, a0=0.0, p1=0.0, v1=0.0, a1=0.0, duration=2.0, vmax=1.0, amax=1.0,
              jmax=1.0)  # fmt: skip
-# (name, problem, feasible in the model); feasibility checked against hull_lp in the test.
+# (name, problem, feasible in the model); checked against the dense-grid LP in the test.
 EXTREME = [
     *[
         (f"table1 L={length:g} T={time:g}", scaled(TABLE1, length, time), True)
@@ -261,7 +262,7 @@ def test_extreme_but_valid_values(dtype, request):
         request.getfixturevalue("x64")
     rows = [p for _, p, _ in EXTREME]
     expect = np.array([f for _, _, f in EXTREME])
-    lp = [reference.hull_lp(p, 8, 4) for p in rows]
+    lp = [reference.sampled_lp(p, 10) for p in rows]
     assert [s.status == "optimal" for s in lp] == expect.tolist()  # the cases are as labelled
     plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0)))
     assert_all_outputs_finite(plan)
@@ -311,14 +312,18 @@ def test_independent_checker_finds_violations_and_boundary_errors():
     bern = np.array([[c0, c0 + c1 / 2, c0 + c1 + c2]])
     assert abs(verify.continuous_max_abs(bern)[0] - 1.0) <= 1e-12
     rows = {k: np.array([TABLE1[k]] * 3) for k in FIELDS}
-    lp = reference.hull_lp(TABLE1, 8, 4)
+    lp = reference.sampled_lp(TABLE1, 10)
     coeffs = np.stack([lp.coeffs] * 3)
     peak = verify.continuous_max_abs(coeffs[:1])[0]
     coeffs[1] *= (1 + 1e-4) * TABLE1["amax"] / peak  # max |a| now 1e-4 above amax
     plan = jaxqpso.SegmentPlan(
         coeffs=coeffs,
         peak_acceleration=np.full(3, peak),
-        peak_bound=np.full(3, peak),
+        peak_velocity=np.zeros(3),
+        peak_jerk=np.zeros(3),
+        velocity_violation=np.zeros(3),
+        acceleration_violation=np.zeros(3),
+        jerk_violation=np.zeros(3),
         max_violation=np.zeros(3),
         feasible=np.ones(3, bool),
         objective=np.full(3, peak),
@@ -368,9 +373,10 @@ def test_random_verification_at_scale():
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
-    """Segment i's plan is bit for bit the same in a batch of 1, 37 or 1000, in a chunk planned
-    with index_offset, and in a second call; the batch of 283 sits in the range (255-300 rows)
-    where XLA:CPU once miscompiled a reduction."""
+    """With one tile size, segment i's plan is bit for bit the same in a batch of 1, 37 or
+    1000, in a chunk planned with index_offset, and in a second call; the batch of 283 sits in
+    the range (255-300 rows) where XLA:CPU once miscompiled a reduction. (Across tile sizes
+    plans agree to rounding: tests/test_core.py.)"""
     if dtype == "float64":
         request.getfixturevalue("x64")
     fields = verify.mixed_problems(7, 1000)
@@ -380,16 +386,17 @@ def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
     def rows(a, b):
         return SegmentProblem(*(f[a:b] for f in problem))
 
-    full = host(plan_segments(problem, key=key))
-    again = host(plan_segments(problem, key=key))
+    full = host(plan_segments(problem, key=key, tile=64))
+    again = host(plan_segments(problem, key=key, tile=64))
     for x, y in zip(full, again, strict=True):
         np.testing.assert_array_equal(x, y)
     for start, size in ((0, 1), (500, 1), (0, 37), (900, 37), (100, 283)):
-        part = host(plan_segments(rows(start, start + size), key=key, index_offset=start))
+        part = host(plan_segments(rows(start, start + size), key=key, index_offset=start, tile=64))
         for name, x in part._asdict().items():
             np.testing.assert_array_equal(x, getattr(full, name)[start : start + size], name)
-    other = host(plan_segments(rows(0, 37), key=jax.random.key(12)))
-    assert not np.array_equal(other.coeffs, full.coeffs[:37])  # the key matters
+    other = host(plan_segments(rows(0, 37), key=jax.random.key(12), tile=64))
+    # The key matters (to the swarm; the exact solver uses none).
+    assert not np.array_equal(other.history, full.history[:37])
 
 
 def test_random_problems_does_not_raise_on_a_ruckig_error():

@@ -1,0 +1,192 @@
+"""Speed of the planner core: throughput per solver mode, peers, compile time, memory, latency.
+
+Each measurement runs in a fresh process (compile time and peak RSS are per process):
+
+* throughput: `plan_segments` on `--batch` seeded random problems (default 10,000), float32,
+  default settings, per solver mode; the best of 3 timed calls after a warm-up call;
+* ruckig at the fixed duration, one segment at a time from Python floats (numpy scalars make
+  its binding ~100x slower), in the same run;
+* first call in a fresh process on 10 segments (compile + run), at the default degree and at
+  degree 12, with the process's peak RSS;
+* one segment per call after warm-up (median of 50 calls);
+* `jax.grad` of the summed certified peak over 1,000 plans (float64, solver="exact") against
+  planning them (best of 3 each).
+
+Usage: python bench/core_speed.py [--batch 10000]
+Writes bench/results/core_speed.json and core_speed.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def _problem(seed, count, dtype):
+    import jax.numpy as jnp
+
+    from jaxqpso import SegmentProblem, reference
+
+    ps = reference.random_problems(seed, count)
+    return SegmentProblem(*(jnp.asarray(ps[k], dtype) for k in reference.FIELDS)), ps
+
+
+def _best(fn, repeats=3):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def task_throughput(mode, batch):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxqpso import plan_segments
+
+    prob, _ = _problem(1, batch, jnp.float32)
+
+    def run():
+        jax.block_until_ready(plan_segments(prob, key=jax.random.key(0), solver=mode))
+
+    start = time.perf_counter()
+    run()
+    first = time.perf_counter() - start
+    best = _best(run)
+    return {"mode": mode, "batch": batch, "segments_per_s": batch / best, "run_s": best,
+            "first_call_s": first}
+
+
+def task_ruckig(batch):
+    from jaxqpso import reference
+
+    _, ps = _problem(1, batch, "float32")
+    rows = [{k: float(ps[k][i]) for k in reference.FIELDS} for i in range(batch)]
+    start = time.perf_counter()
+    for r in rows:
+        reference._ruckig_calculate(r, r["duration"])
+    run = time.perf_counter() - start
+    return {"segments_per_s": batch / run, "run_s": run, "batch": batch}
+
+
+def task_first_call(degree):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxqpso import plan_segments
+
+    prob, _ = _problem(2, 10, jnp.float32)
+    start = time.perf_counter()
+    jax.block_until_ready(plan_segments(prob, key=jax.random.key(0), degree=degree))
+    first = time.perf_counter() - start
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    return {"degree": degree, "first_call_s": first, "peak_rss_gb": rss}
+
+
+def task_latency():
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxqpso import SegmentProblem, plan_segments
+
+    p = SegmentProblem(*(jnp.float32(v) for v in (0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 1.3, 2.0, 6.0, 60.0)))
+    jax.block_until_ready(plan_segments(p, key=jax.random.key(0)))
+    times = []
+    for i in range(50):
+        q = p._replace(p1=jnp.float32(1.0 + 1e-3 * i))
+        start = time.perf_counter()
+        jax.block_until_ready(plan_segments(q, key=jax.random.key(0)))
+        times.append(time.perf_counter() - start)
+    return {"one_segment_ms_median": 1e3 * float(np.median(times))}
+
+
+def task_gradient(batch):
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxqpso import plan_segments
+
+    prob, _ = _problem(3, batch, jnp.float64)
+
+    @jax.jit
+    def plan(p1):
+        return plan_segments(prob._replace(p1=p1), key=jax.random.key(0), solver="exact",
+                             check=False).peak_acceleration
+
+    grad = jax.jit(jax.grad(lambda p1: plan(p1).sum()))
+    jax.block_until_ready(plan(prob.p1))
+    jax.block_until_ready(grad(prob.p1))
+    t_plan = _best(lambda: jax.block_until_ready(plan(prob.p1)))
+    t_grad = _best(lambda: jax.block_until_ready(grad(prob.p1)))
+    return {"batch": batch, "plan_s": t_plan, "grad_s": t_grad, "ratio": t_grad / t_plan}
+
+
+def _sub(name, *args):
+    cmd = [sys.executable, __file__, "--task", name, *map(str, args)]
+    env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", ""))
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+    rec = json.loads(out.stdout.strip().splitlines()[-1])
+    print(name, args, rec, flush=True)
+    return rec
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batch", type=int, default=10_000)
+    ap.add_argument("--task", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--out", default="core_speed")
+    args = ap.parse_args()
+    if args.task:
+        name, *rest = args.task
+        fn = globals()[f"task_{name}"]
+        conv = [int(v) if v.isdigit() else v for v in rest]
+        print(json.dumps(fn(*conv)))
+        return
+    import jax
+    import jaxlib
+
+    res = {
+        "command": "python bench/core_speed.py " + " ".join(sys.argv[1:]),
+        "device": str(jax.devices()[0]),
+        "cpu_count": os.cpu_count(),
+        "machine": platform.processor() or platform.machine(),
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "dtype": "float32 (gradient: float64)",
+    }
+    res["throughput"] = [_sub("throughput", m, args.batch) for m in ("exact", "swarm+exact", "swarm")]
+    res["ruckig_fixed_duration"] = _sub("ruckig", args.batch)
+    res["first_call"] = [_sub("first_call", d) for d in (10, 12)]
+    res["latency"] = _sub("latency")
+    res["gradient"] = _sub("gradient", 1000)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{args.out}.json").write_text(json.dumps(res, indent=2) + "\n")
+    rk = res["ruckig_fixed_duration"]["segments_per_s"]
+    lines = [f"Device: {res['device']} ({res['cpu_count']} cores), jax {res['jax']}, float32.", "",
+             "| solver | segments/s | / ruckig fixed duration |", "|---|---|---|"]
+    for t in res["throughput"]:
+        lines.append(f"| {t['mode']} | {t['segments_per_s']:,.0f} | {t['segments_per_s'] / rk:.3f} |")
+    lines.append(f"| ruckig, fixed duration, one at a time | {rk:,.0f} | 1 |")
+    lines += ["", "| first call, 10 segments | s | peak RSS GB |", "|---|---|---|"]
+    for f in res["first_call"]:
+        lines.append(f"| degree {f['degree']} | {f['first_call_s']:.1f} | {f['peak_rss_gb']:.2f} |")
+    lines += ["", f"One segment per call: {res['latency']['one_segment_ms_median']:.2f} ms (median).",
+              f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them."]
+    (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""The peak objectives as a linear programme: scaling, the exact solve, and its derivatives.
+
+With the peak acceleration (paper, Eq. 36) or the peak jerk as objective, the segment problem
+(Eq. 36-44) is a semi-infinite linear programme in the free coefficients z of
+b = b_p + N z (`_bernstein.affine_parametrisation`):
+
+    minimise   s_a + w s_j + M sigma                   (peak acceleration; the peak jerk
+    subject to |a(tau)| <= s_a,                          swaps the weights of s_a and s_j)
+               |v(tau)| / vmax <= 1 + sigma,
+               |jerk(tau)| / jmax <= s_j,
+               s_a / amax <= 1 + sigma,  s_j <= 1 + sigma,  s_j >= 0,  sigma >= 0,
+
+for every tau in [0, 1]. w (`tie_break`) picks, among plans of one peak, the one of smallest
+peak jerk (peak acceleration); sigma with its large weight M (`ExchangeSettings.penalty`)
+makes every problem solvable and gives an infeasible one its plan of least relative violation.
+
+Scaling. Each segment is solved in normalised units: time by T, acceleration by
+U = max(|a0|, |a1|, |v1 - v0| / T, |p1 - p0 - v0 T| / T^2) (floored at 1e-6 amax), the
+magnitudes the boundary conditions force, so that one compiled programme serves scales from
+1e-3 to 1e3. The limits are shrunk by `margin` before the solve, so that the exchange's last
+error (continuous-time rows are met to ~1e-8 relative in float64, ~1e-6 in float32) lies
+inside them and the certificate (`_certificate`) proves the plan.
+
+Derivatives. The solver runs under a `custom_jvp`: its tangent is that of one Newton step of
+the local reduction's optimality system (`_exchange._newton_step`) taken at the solution with
+the active set held fixed. At the solution the step is zero, and its derivative in the problem
+data is -K^-1 dF/dtheta, the implicit-function derivative of the optimum. Reverse mode
+transposes that linear map, so `jax.grad` and `jax.jacfwd` cost about one Newton step more than
+the solve and never differentiate the simplex iterations. Where the active set is not unique
+(ties between maxima, a limit exactly at its bound) the optimum is not differentiable; the
+derivative returned is that of the active set the solver ended on.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from jaxqpso import _bernstein as bz
+from jaxqpso import _exchange as ex
+from jaxqpso import _kernels as kn
+from jaxqpso._problem import SegmentProblem
+
+PEAK_OBJECTIVES = ("peak_acceleration", "peak_jerk")
+MARGIN = 1e-4  # relative shrink of the limits before the solve (module docstring)
+
+
+@kn.batch_minor
+def scaled_problem(
+    problems: SegmentProblem, degree: int, objective: str, tie_break: float, margin: float
+):
+    """The normalised LP tile of flat (B,) problems (module docstring).
+
+    Returns:
+      (prob, bp, scale): `_exchange.Problem` (batch-minor), the particular solution b_p
+      (n + 1, B) in normalised units and the acceleration scale U (B,).
+    """
+    n = degree
+    p = problems
+    dtype = p.duration.dtype
+    t = p.duration
+    dp = p.p1 - p.p0 - p.v0 * t
+    scale = jnp.maximum(
+        jnp.maximum(jnp.abs(p.a0), jnp.abs(p.a1)),
+        jnp.maximum(jnp.abs(p.v1 - p.v0) / t, jnp.abs(dp) / (t * t)),
+    )
+    scale = jnp.maximum(scale, p.amax * jnp.asarray(1e-6, dtype))
+    # Boundary conditions in normalised units (rows of `_bernstein.boundary_matrix`).
+    rhs = jnp.stack([
+        p.a0 / scale,
+        p.a1 / scale,
+        (n + 1) * (p.v1 - p.v0) / (t * scale),
+        (n + 1) * (n + 2) * dp / (t * t * scale),
+    ])
+    pinv, _ = bz.affine_parametrisation(n)
+    bp = kn.cmv(pinv, rhs)  # (n + 1, B)
+    maps = bz.family_maps(n)
+    coef = jnp.stack([kn.cmv(maps[f], bp) for f in range(3)])  # (3, n + 2, B)
+    coef = coef.at[1].add((p.v0 / (scale * t))[None])
+    shrink = jnp.asarray(1.0 - margin, dtype)
+    vel_limit = p.vmax / (scale * t) * shrink
+    jerk_limit = p.jmax * t / scale * shrink
+    acc_limit = p.amax / scale * shrink
+    one = jnp.ones_like(t)
+    primary = objective == "peak_acceleration"
+    weight = jnp.stack([one if primary else one * tie_break, one * tie_break if primary else one])
+    prob = ex.Problem(
+        coef=coef,
+        scale=jnp.stack([one, 1.0 / vel_limit, 1.0 / jerk_limit]),
+        inv_amax=1.0 / acc_limit,
+        weight=weight,
+    )
+    return prob, bp, scale
+
+
+def _cost(prob: ex.Problem, d: int, penalty: float) -> jax.Array:
+    shape = prob.weight.shape[1:]
+    dtype = prob.weight.dtype
+    return jnp.concatenate(
+        [jnp.zeros((d,) + shape, dtype), prob.weight, jnp.full((1,) + shape, penalty, dtype)]
+    )
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+@kn.batch_minor
+def _solve_x(degree: int, grid: int, settings: ex.ExchangeSettings, prob: ex.Problem):
+    """x (k, B) of the exact solve (see the module docstring for its derivative)."""
+    return ex.solve(ex.layout(degree, grid), prob, settings).x
+
+
+@_solve_x.defjvp
+@kn.batch_minor
+def _solve_x_jvp(degree, grid, settings, primals, tangents):
+    (prob,) = primals
+    (prob_dot,) = tangents
+    lay = ex.layout(degree, grid)
+    sol = ex.solve(lay, prob, settings)
+    x = sol.x
+    pts = jax.lax.stop_gradient(sol.points)
+    cost = _cost(prob, lay.d, settings.penalty)
+
+    def step(p):
+        x1, _ = ex._newton_step(lay, p, x, pts, cost)
+        return x1
+
+    _, x_dot = jax.jvp(step, (prob,), (prob_dot,))
+    return x, x_dot
+
+
+@kn.batch_minor
+def exact_coeffs(
+    problems: SegmentProblem,
+    *,
+    degree: int,
+    objective: str,
+    tie_break: float,
+    margin: float,
+    settings: ex.ExchangeSettings,
+) -> jax.Array:
+    """(B, n + 1) acceleration coefficients (physical units) of the exact solve of (B,) problems."""
+    n = degree
+    prob, bp, scale = scaled_problem(problems, n, objective, tie_break, margin)
+    x = _solve_x(n, settings.grid, settings, prob)
+    _, null = bz.affine_parametrisation(n)
+    b = bp + kn.cmv(null, x[: n - 3])
+    coeffs = (b * scale[None]).T
+    # The boundary accelerations are coefficients themselves: make them exact.
+    return coeffs.at[:, 0].set(problems.a0).at[:, -1].set(problems.a1)

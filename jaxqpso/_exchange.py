@@ -1,0 +1,762 @@
+"""The exact solver of the peak objectives: a batched dual simplex with continuous exchange.
+
+With a peak objective the segment problem is a semi-infinite linear programme (rows built in
+`_rows`): minimise c . x over x = (z, s_a, s_j, sigma) subject to g(tau) . x <= h(tau) for
+every tau in [0, 1] and each of three families (acceleration, velocity, jerk), plus two scalar
+rows. It is solved in two stages, both fixed-shape batched kernels:
+
+1. **Grid stage.** The dual simplex method on the rows at `grid` Chebyshev points per family.
+   It starts from a dual-feasible basis that does not depend on the segment: the best, by dual
+   objective, of three Remez-type references (alternating signs on `d + 1` points of the
+   acceleration, or the boundary acceleration with alternating signs on the jerk). Each pivot
+   brings in the most violated grid row and drops the row chosen by the ratio test; the basis
+   inverse is updated in product form. This is Remez's exchange algorithm in linear
+   programming form: the dual objective never decreases, and a segment is finished when no
+   grid row is violated. The stage is a `while_loop` over the tile that stops when every
+   segment is finished (a finished segment's state no longer changes, so a result does not
+   depend on the other segments of its tile).
+2. **Continuous exchange.** `exchange_pivots` further pivots whose entering row is found in
+   continuous time: the candidates are the maxima of each family near each basis row and
+   near each family's worst grid point, each located by Newton's method on the polynomial's
+   derivative (`polish`). The violation between grid points falls from about 1e-3 to below
+   1e-8 for almost all segments within 24-32 pivots (the convergence is linear: a maximum
+   between grid points stays represented by two nearby rows).
+
+The solver does not certify anything: `_certificate` proves the final plan's limits on hulls,
+and the caller shrinks the limits by a small margin beforehand so that what remains of the
+exchange's error lies inside them.
+
+Arrays are batch-minor: a per-segment scalar is (B,), a vector (k, B), a matrix (k, k, B);
+reductions over the short leading axes go through `_kernels`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxqpso import _bernstein as bz
+from jaxqpso import _kernels as kn
+
+# Row kinds (`fam` of a basis slot). The three polynomial families come first.
+ACC, VEL, JERK, AMAX, JMAX, SJ_NONNEG, SIGMA_NONNEG = range(7)
+
+
+class ExchangeSettings(NamedTuple):
+    """Static settings of the exact solver (hashable).
+
+    Attributes:
+      grid: Chebyshev points per family in the grid stage.
+      fine_grid: if > 0, a second grid stage on this many points before the exchange.
+      max_pivots: cap on each grid stage's pivots.
+      exchange_pivots: pivots of the continuous exchange.
+      newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
+      polish_steps: Newton steps that locate each candidate maximum.
+      penalty: weight of the least-violation variable sigma in the objective; a problem with no
+        feasible plan gets the plan of smallest relative violation (to within 1 / penalty).
+
+    The defaults were chosen on the tuning set (seed 7, 1,000 problems) against a dense LP:
+    README, "Solvers".
+    """
+
+    grid: int = 32
+    fine_grid: int = 0
+    max_pivots: int = 128
+    exchange_pivots: int = 20
+    newton_steps: int = 3
+    polish_steps: int = 3
+    penalty: float = 1e4
+
+
+class Layout(NamedTuple):
+    """Constant maps of one degree and grid size (NumPy float64), see `layout`."""
+
+    d: int  # free coefficients z
+    m: int  # common degree of the family polynomials (degree + 1)
+    qc: np.ndarray  # (3, m + 1, d) z -> family coefficients
+    dq1: np.ndarray  # (m, m + 1) derivative map of degree m
+    dq2: np.ndarray  # (m - 1, m + 1) second derivative map
+    qg: np.ndarray  # (3 * g, d) z -> family values on the grid, family-major
+    bg: np.ndarray  # (g, m + 1) coefficients -> values on the grid
+    tau: np.ndarray  # (g,) the grid
+    half_width: float  # polish bracket: a little more than the largest grid spacing
+    starts: tuple  # three (fam (k,), tau (k,), sgn (k,), y_acc (k,), y_jerk (k,), binv (k, k))
+
+
+def chebyshev_points(g: int) -> np.ndarray:
+    """g Chebyshev-Lobatto points on [0, 1], ends included."""
+    return (1.0 - np.cos(np.pi * np.arange(g) / (g - 1))) / 2.0
+
+
+def _reference(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signs s and weights w >= 0 (sum 1) with sum_i w_i s_i rows_i = 0 (a Remez reference)."""
+    _, _, vt = np.linalg.svd(rows.T)
+    lam = vt[-1]
+    return np.where(lam >= 0, 1.0, -1.0), np.abs(lam) / np.abs(lam).sum()
+
+
+def _start_rows(lay_qc, m, d, fam, tau, sgn) -> np.ndarray:
+    """Constant basis rows (k, k) of a start: z-part of jerk rows without the 1/jmax factor."""
+    k = d + 3
+    rows = np.zeros((k, k))
+    basis = bz.basis_matrix(m, tau)
+    extra = {
+        ACC: (-1.0, 0.0, 0.0),
+        JERK: (0.0, -1.0, 0.0),
+        SJ_NONNEG: (0.0, -1.0, 0.0),
+        SIGMA_NONNEG: (0.0, 0.0, -1.0),
+    }
+    for i, f in enumerate(fam):
+        if f in (ACC, JERK):
+            rows[i, :d] = sgn[i] * basis[i] @ lay_qc[f]
+        rows[i, d:] = extra[int(f)]
+    return rows
+
+
+@functools.cache
+def layout(degree: int, grid: int) -> Layout:
+    """The constant maps of the exact solver for a degree and a grid size."""
+    n = degree
+    m = n + 1
+    _, null = bz.affine_parametrisation(n)
+    d = n - 3
+    qc = bz.family_maps(n) @ null
+    tau = chebyshev_points(grid)
+    bg = bz.basis_matrix(m, tau)
+    qg = np.concatenate([bg @ qc[f] for f in range(3)], axis=0)
+    ref_tau = chebyshev_points(d + 3)[1:-1]
+    ref = bz.basis_matrix(m, ref_tau)
+    starts = []
+    # (a) acceleration reference, s_j >= 0, sigma >= 0: multipliers w on the reference, and
+    # the s_j and sigma weights on the two bounds.
+    sign, weight = _reference(ref @ qc[ACC])
+    fam = np.r_[np.full(d + 1, ACC), SJ_NONNEG, SIGMA_NONNEG]
+    tau_s = np.r_[ref_tau, 0.0, 0.0]
+    sgn = np.r_[sign, 1.0, 1.0]
+    y_acc = np.r_[weight, 0.0, 0.0]
+    y_jerk = np.r_[np.zeros(d + 1), 1.0, 0.0]
+    starts.append((fam, tau_s, sgn, y_acc, y_jerk))
+    # (b, c) the boundary acceleration at tau = 0 or 1, a jerk reference, sigma >= 0.
+    sign, weight = _reference(ref @ qc[JERK])
+    for end in (0.0, 1.0):
+        fam = np.r_[ACC, np.full(d + 1, JERK), SIGMA_NONNEG]
+        tau_s = np.r_[end, ref_tau, 0.0]
+        sgn = np.r_[1.0, sign, 1.0]  # the end row's sign is the boundary acceleration's
+        y_acc = np.r_[1.0, np.zeros(d + 2)]
+        y_jerk = np.r_[0.0, weight, 0.0]
+        starts.append((fam, tau_s, sgn, y_acc, y_jerk))
+    out = []
+    for fam, tau_s, sgn, y_acc, y_jerk in starts:
+        rows = _start_rows(qc, m, d, fam, tau_s, sgn)
+        out.append((fam.astype(np.int32), tau_s, sgn, y_acc, y_jerk, np.linalg.inv(rows)))
+    return Layout(
+        d=d,
+        m=m,
+        qc=qc,
+        dq1=bz.derivative_power(m, 1),
+        dq2=bz.derivative_power(m, 2),
+        qg=qg,
+        bg=bg,
+        tau=tau,
+        half_width=1.05 * float(np.max(np.diff(tau))),
+        starts=tuple(out),
+    )
+
+
+class Problem(NamedTuple):
+    """A tile of normalised segment LPs, batch-minor (`_rows.normalise` builds it).
+
+    Attributes:
+      coef: (3, m + 1, B) family polynomials at z = 0 (acceleration, velocity, jerk).
+      scale: (3, B) factor of each family's rows: 1, 1 / vmax, 1 / jmax (normalised limits).
+      inv_amax: (B,) 1 / amax (normalised).
+      weight: (2, B) objective weights of s_a and s_j.
+    """
+
+    coef: jax.Array
+    scale: jax.Array
+    inv_amax: jax.Array
+    weight: jax.Array
+
+
+class Solution(NamedTuple):
+    """The solver's result, batch-minor.
+
+    Attributes:
+      x: (k, B) the variables (z, s_a, s_j, sigma).
+      violation: (B,) largest row violation the last pricing found (continuous time).
+      pivots: (B,) int32 dual simplex pivots of the grid stage.
+      basis_fam, basis_tau, basis_sgn: (k, B) the final basis rows.
+      points: the active points of the local reduction at x (`_merge`), from which
+        `_exact` differentiates the solution.
+    """
+
+    x: jax.Array
+    violation: jax.Array
+    pivots: jax.Array
+    basis_fam: jax.Array
+    basis_tau: jax.Array
+    basis_sgn: jax.Array
+    points: _Points
+
+
+class _State(NamedTuple):
+    binv: jax.Array  # (k, k, B) basis inverse: x = binv @ hb
+    hb: jax.Array  # (k, B) right-hand sides of the basis rows
+    x: jax.Array  # (k, B)
+    y: jax.Array  # (k, B) multipliers of the basis rows
+    fam: jax.Array  # (k, B) int32
+    tau: jax.Array  # (k, B)
+    sgn: jax.Array  # (k, B)
+    done: jax.Array  # (B,) bool
+    pivots: jax.Array  # (B,) int32
+
+
+class _Row(NamedTuple):
+    r: jax.Array  # (B,) residual h - g.x (negative: violated)
+    g: jax.Array  # (k, B)
+    h: jax.Array  # (B,)
+    fam: jax.Array  # (B,) int32
+    tau: jax.Array  # (B,)
+    sgn: jax.Array  # (B,)
+
+
+# --------------------------------------------------------------------------- rows
+
+
+def _extra(fam: jax.Array, inv_amax: jax.Array) -> list[jax.Array]:
+    """Coefficients of s_a, s_j, sigma in rows of kind `fam` (module docstring of `_rows`)."""
+    one = jnp.ones_like(inv_amax)
+    zero = jnp.zeros_like(inv_amax)
+    s_a = jnp.where(fam == ACC, -one, jnp.where(fam == AMAX, inv_amax, zero))
+    s_j = jnp.where((fam == JERK) | (fam == SJ_NONNEG), -one, jnp.where(fam == JMAX, one, zero))
+    poly_or_bound = (fam == ACC) | (fam == JERK) | (fam == SJ_NONNEG)
+    sigma = jnp.where(poly_or_bound, zero, -one)
+    return [s_a, s_j, sigma]
+
+
+def _rhs_const(fam: jax.Array, dtype) -> jax.Array:
+    return jnp.where((fam == VEL) | (fam == AMAX) | (fam == JMAX), 1.0, 0.0).astype(dtype)
+
+
+def _select(fam: jax.Array, per_family: list[jax.Array]) -> jax.Array:
+    """per_family[fam] elementwise (fam in 0..2; other kinds get family 2's value)."""
+    return jnp.where(fam == ACC, per_family[0], jnp.where(fam == VEL, per_family[1], per_family[2]))
+
+
+def _row_at(lay: Layout, prob: Problem, fam, tau, sgn):
+    """Row (k, B) and right-hand side (B,) of a row of any kind at (fam, tau, sgn), each (B,)."""
+    dtype = tau.dtype
+    basis = bz.basis_values(lay.m, tau)  # (m + 1, B)
+    poly = fam < 3
+    zparts = [kn.cmv(lay.qc[f].T, basis) for f in range(3)]  # (d, B) each
+    scale = _select(fam, [prob.scale[0], prob.scale[1], prob.scale[2]])
+    factor = jnp.where(poly, sgn * scale, 0.0)
+    gz = _select(fam, zparts) * factor
+    lead = (1,) * (fam.ndim - 1)  # rows may carry extra leading axes (slots): (..., B)
+    coef = [c.reshape(c.shape[:1] + lead + c.shape[1:]) for c in prob.coef]
+    off = kn.dot(basis, _select(fam, coef))
+    g = jnp.concatenate([gz, jnp.stack(_extra(fam, prob.inv_amax))], axis=0)
+    return g, _rhs_const(fam, dtype) - factor * off
+
+
+def _caps(x: jax.Array, d: int) -> list[jax.Array]:
+    """Right-hand bound of each family's rows at x: s_a, 1 + sigma, s_j."""
+    return [x[d], 1.0 + x[d + 2], x[d + 1]]
+
+
+def _scalar_residuals(x, prob: Problem, d: int) -> jax.Array:
+    """(2, B) residuals of the AMAX and JMAX rows."""
+    return jnp.stack([1.0 + x[d + 2] - x[d] * prob.inv_amax, 1.0 + x[d + 2] - x[d + 1]])
+
+
+def grid_offsets(lay: Layout, prob: Problem) -> jax.Array:
+    """(3 * g, B) family values on the grid at z = 0, family-major."""
+    return jnp.concatenate([kn.cmv(lay.bg, prob.coef[f]) for f in range(3)], axis=0)
+
+
+def _score(f: int, mag: jax.Array, x: jax.Array, prob: Problem, d: int) -> jax.Array:
+    """Residual of family-f rows whose scaled value has magnitude `mag` (negative: violated).
+
+    Acceleration rows are bounded by s_a, jerk rows by s_j, velocity rows by 1 + sigma.
+    (Pricing the tie-break's rows at a discount was tried and missed more problems.)
+    """
+    cap = [x[d], 1.0 + x[d + 2], x[d + 1]][f]
+    return cap - mag
+
+
+def _grid_values(lay: Layout, prob: Problem, offsets, x):
+    """Family values (3g, B) and pricing scores (3g, B) on the grid at x."""
+    g = lay.tau.shape[0]
+    d = lay.d
+    vals = offsets + kn.cmv(lay.qg, x[:d])
+    res = jnp.concatenate(
+        [_score(f, jnp.abs(vals[f * g : (f + 1) * g]) * prob.scale[f], x, prob, d)
+         for f in range(3)],
+        axis=0,
+    )
+    return vals, res
+
+
+# --------------------------------------------------------------------------- start and pivot
+
+
+def _initial_state(lay: Layout, prob: Problem, penalty: float) -> _State:
+    """The best of the three constant dual-feasible bases (largest dual objective)."""
+    dtype = prob.coef.dtype
+    d = lay.d
+    batch = prob.coef.shape[-1]
+    w_a, w_j = prob.weight[0], prob.weight[1]
+    best = None
+    for fam_c, tau_c, sgn_c, ya_c, yj_c, binv_c in lay.starts:
+        fam = jnp.broadcast_to(jnp.asarray(fam_c)[:, None], (d + 3, batch))
+        tau = jnp.broadcast_to(jnp.asarray(tau_c, dtype)[:, None], (d + 3, batch))
+        sgn = jnp.broadcast_to(jnp.asarray(sgn_c, dtype)[:, None], (d + 3, batch))
+        if fam_c[0] == ACC and fam_c[1] == JERK:  # the boundary-acceleration starts
+            end = prob.coef[ACC, 0] if tau_c[0] == 0.0 else prob.coef[ACC, -1]
+            sgn = sgn.at[0].set(jnp.where(end >= 0, 1.0, -1.0).astype(dtype))
+        y = jnp.asarray(ya_c, dtype)[:, None] * w_a + jnp.asarray(yj_c, dtype)[:, None] * w_j
+        y = y.at[-1].add(penalty)  # the sigma >= 0 row carries the least-violation weight
+        _, hb = _row_at(lay, prob, fam, tau, sgn)
+        dual = -kn.dot(hb, y)
+        # The z-columns of jerk rows carry 1 / jmax: binv = S^-1 binv_c, S = diag(1/jmax on z).
+        unscale = jnp.concatenate([jnp.broadcast_to(1.0 / prob.scale[2], (d, batch)),
+                                   jnp.ones((3, batch), dtype)])
+        has_jerk = bool(np.any(fam_c == JERK))
+        binv = jnp.asarray(binv_c, dtype)[:, :, None]
+        if has_jerk:
+            binv = binv * unscale[:, None, :]
+        else:
+            binv = jnp.broadcast_to(binv, (d + 3, d + 3, batch))
+        cand = (binv, hb, y, fam, tau, sgn, dual)
+        if best is None:
+            best = cand
+        else:
+            take = cand[-1] > best[-1]
+            best = tuple(jnp.where(take, a, b) for a, b in zip(cand, best, strict=True))
+    binv, hb, y, fam, tau, sgn, _ = best
+    x = kn.mv(binv, hb)
+    return _State(binv, hb, x, y, fam, tau, sgn, jnp.zeros((batch,), bool),
+                  jnp.zeros((batch,), jnp.int32))
+
+
+def _tolerance(dtype) -> float:
+    """Residual below which a row counts as violated (normalised units)."""
+    return 1e-11 if dtype == jnp.float64 else 1e-6
+
+
+class _Update(NamedTuple):
+    """A pivot's rank-one change of the basis inverse: binv - colp w' (see `_plan`)."""
+
+    colp: jax.Array  # (k, B)
+    w: jax.Array  # (k, B)
+
+
+def _no_update(st: _State) -> _Update:
+    return _Update(jnp.zeros_like(st.x), jnp.zeros_like(st.x))
+
+
+def _plan(st: _State, row: _Row, tol: float) -> tuple[_State, _Update]:
+    """One dual simplex pivot: `row` enters, the ratio test picks the row that leaves.
+
+    Returns the state with its multipliers and basis rows already changed, and the rank-one
+    change of the inverse that `_apply` makes. Pivots run as a loop that carries the pending
+    change to the next trip: values that cross a loop boundary are stored once, where XLA
+    would otherwise fuse the ratio test into every element of the k x k update and compute it
+    k^2 times (XLA:CPU, jaxlib 0.10).
+    """
+    dtype = st.x.dtype
+    k = st.x.shape[0]
+    d = k - 3
+    # A row already in the basis is satisfied up to the rounding of x: it never enters again.
+    in_basis = (st.fam == row.fam[None]) & (st.sgn == row.sgn[None])
+    in_basis = in_basis & (jnp.abs(st.tau - row.tau[None]) <= 1e-7)
+    in_basis = kn.lead_max(in_basis.astype(dtype)) > 0
+    # Residuals are in units of the row's bound (s_a for acceleration rows).
+    scale = jnp.where(row.fam == ACC, jnp.maximum(1.0, jnp.abs(st.x[d])), 1.0)
+    viol = (row.r < -tol * scale) & ~st.done & ~in_basis
+    alpha = kn.mtv(st.binv, row.g)  # the entering row = sum_i alpha_i (basis row i)
+    small = (1e-9 if dtype == jnp.float64 else 1e-5) * kn.lead_max(jnp.abs(alpha))
+    pos = alpha > small
+    ratio = jnp.where(pos, st.y / jnp.where(pos, alpha, 1.0), jnp.inf)
+    theta, p = kn.lead_argmin(ratio)
+    ok = viol & jnp.isfinite(theta)
+    sel = jnp.arange(k, dtype=jnp.int32)[:, None] == p[None, :]
+    onehot = sel.astype(dtype)
+    alpha_p = jnp.where(ok, kn.dot(alpha, onehot), 1.0)
+    colp = kn.mv(st.binv, onehot)
+    step = jnp.where(ok, 1.0 / alpha_p, 0.0)
+    theta = jnp.where(ok, theta, 0.0)
+    put = sel & ok[None]
+    new = _State(
+        binv=st.binv,
+        hb=jnp.where(put, row.h, st.hb),
+        x=st.x,
+        y=jnp.maximum(jnp.where(put, theta, st.y - theta * alpha), 0.0),
+        fam=jnp.where(put, row.fam, st.fam),
+        tau=jnp.where(put, row.tau, st.tau),
+        sgn=jnp.where(put, row.sgn, st.sgn),
+        done=st.done | ~viol,
+        pivots=st.pivots + ok.astype(jnp.int32),
+    )
+    return new, _Update(colp, (alpha - onehot) * step[None])
+
+
+def _apply(st: _State, upd: _Update) -> _State:
+    """The pending rank-one change of the basis inverse, and x from it."""
+    binv = st.binv - upd.colp[:, None] * upd.w[None]
+    return st._replace(binv=binv, x=kn.mv(binv, st.hb))
+
+
+def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) -> _State:
+    """Pivots with entering rows from `price(state) -> _Row`: `count` of them, or (with
+    `until_done`) until every segment is finished or `count` is reached."""
+    carry = (st, _no_update(st), jnp.int32(0))
+
+    def body(carry):
+        st, upd, it = carry
+        st = _apply(st, upd)
+        st, upd = _plan(st, price(st), tol)
+        return st, upd, it + 1
+
+    if until_done:
+
+        def cond(carry):
+            st, _, it = carry
+            return jnp.any(~st.done) & (it < count)
+
+        st, upd, _ = jax.lax.while_loop(cond, body, carry)
+    else:
+        st, upd, _ = jax.lax.fori_loop(0, count, lambda i, c: body(c), carry)
+    return _apply(st, upd)
+
+
+def _grid_row(lay: Layout, prob: Problem, offsets, x) -> _Row:
+    """The most violated grid row (or scalar row) at x."""
+    dtype = x.dtype
+    g = lay.tau.shape[0]
+    vals, res = _grid_values(lay, prob, offsets, x)
+    allres = jnp.concatenate([res, _scalar_residuals(x, prob, lay.d)], axis=0)
+    r, q = kn.lead_argmin(allres)
+    fam = jnp.where(q < 3 * g, q // g, AMAX + (q - 3 * g)).astype(jnp.int32)
+    qc = jnp.clip(q, 0, 3 * g - 1)
+    val = jnp.take_along_axis(vals, qc[None], axis=0)[0]
+    sgn = jnp.where(val >= 0, 1.0, -1.0).astype(dtype)
+    tau = jnp.asarray(np.tile(lay.tau, 3), dtype)[qc]
+    g_row, h = _row_at(lay, prob, fam, tau, sgn)
+    return _Row(r, g_row, h, fam, tau, sgn)
+
+
+# --------------------------------------------------------------------------- continuous time
+
+
+def family_coefs(lay: Layout, prob: Problem, x: jax.Array) -> list[jax.Array]:
+    """The three family polynomials at x, each times its row scale: (m + 1, B) each."""
+    z = x[: lay.d]
+    return [(prob.coef[f] + kn.cmv(lay.qc[f], z)) * prob.scale[f] for f in range(3)]
+
+
+def _evaluate(lay: Layout, coef, tau, orders):
+    """Values (and tau-derivatives) of per-candidate polynomials coef (m + 1, C, B) at tau."""
+    out = []
+    for order in orders:
+        c = coef if order == 0 else kn.cmv(lay.dq1 if order == 1 else lay.dq2, coef)
+        out.append(kn.dot(bz.basis_values(lay.m - order, tau), c))
+    return out
+
+
+def polish(lay: Layout, coef, tau, sgn, steps: int):
+    """Times of the maxima of sgn * coef near tau, within tau -+ the polish bracket.
+
+    Newton's method on the derivative where the curvature is negative, a step of the bracket's
+    width in the ascent direction otherwise; every iterate is clipped to the bracket, so a
+    maximum at an end of the bracket (or of [0, 1]) is found as that end.
+    """
+    hw = lay.half_width
+    lo = jnp.clip(tau - hw, 0.0, 1.0)
+    hi = jnp.clip(tau + hw, 0.0, 1.0)
+    for _ in range(steps):
+        d1, d2 = _evaluate(lay, coef, tau, (1, 2))
+        curv = sgn * d2
+        newton = -d1 / jnp.where(curv < 0, d2, 1.0)
+        tau = jnp.clip(tau + jnp.where(curv < 0, newton, jnp.sign(sgn * d1) * hw), lo, hi)
+    return tau
+
+
+def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
+    """Polished candidate maxima: (fam, tau, sgn, residual), each (C, B), C = 3 + k.
+
+    The candidates are the maxima near each polynomial basis row and near each family's most
+    violated grid point, located by `polish`.
+    """
+    x = st.x
+    d = lay.d
+    g = lay.tau.shape[0]
+    vals, res = _grid_values(lay, prob, offsets, x)
+    gfam, gtau, gsgn = [], [], []
+    for f in range(3):
+        _, i = kn.lead_argmin(res[f * g : (f + 1) * g])
+        v = jnp.take_along_axis(vals[f * g : (f + 1) * g], i[None], axis=0)[0]
+        gfam.append(jnp.full_like(i, f))
+        gtau.append(jnp.asarray(lay.tau, x.dtype)[i])
+        gsgn.append(jnp.where(v >= 0, 1.0, -1.0).astype(x.dtype))
+    poly = st.fam < 3
+    fam = jnp.concatenate([jnp.stack(gfam), jnp.where(poly, st.fam, ACC)], axis=0)
+    tau = jnp.concatenate([jnp.stack(gtau), st.tau], axis=0)
+    sgn = jnp.concatenate([jnp.stack(gsgn), st.sgn], axis=0)
+    coefs = family_coefs(lay, prob, x)
+    coef = _select(fam[None], [c[:, None] for c in coefs])  # (m + 1, C, B)
+    tau = polish(lay, coef, tau, sgn, steps)
+    (val,) = _evaluate(lay, coef, tau, (0,))
+    mag = sgn * val
+    score = _select(fam, [_score(f, mag, x, prob, d) for f in range(3)])
+    valid = jnp.concatenate([jnp.ones((3,) + poly.shape[1:], bool), poly], axis=0)
+    resid = jnp.where(valid, score, jnp.inf)
+    return fam, tau, sgn, resid
+
+
+def _continuous_row(lay: Layout, prob: Problem, offsets, st: _State, steps: int) -> _Row:
+    """The most violated row in continuous time among the polished candidates."""
+    fam, tau, sgn, resid = _candidates(lay, prob, offsets, st, steps)
+    allres = jnp.concatenate([resid, _scalar_residuals(st.x, prob, lay.d)], axis=0)
+    r, q = kn.lead_argmin(allres)
+    c = resid.shape[0]
+    qc = jnp.clip(q, 0, c - 1)[None]
+    fam_q = jnp.where(q < c, jnp.take_along_axis(fam, qc, axis=0)[0], AMAX + q - c)
+    fam_q = fam_q.astype(jnp.int32)
+    tau_q = jnp.take_along_axis(tau, qc, axis=0)[0]
+    sgn_q = jnp.take_along_axis(sgn, qc, axis=0)[0]
+    g_row, h = _row_at(lay, prob, fam_q, tau_q, sgn_q)
+    return _Row(r, g_row, h, fam_q, tau_q, sgn_q)
+
+
+def continuous_violation(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
+    """(B,) largest row violation over the polished candidates at the state's x (>= 0)."""
+    _, _, _, resid = _candidates(lay, prob, offsets, st, steps)
+    worst = jnp.minimum(kn.lead_min(resid), kn.lead_min(_scalar_residuals(st.x, prob, lay.d)))
+    return jnp.maximum(-worst, 0.0)
+
+
+def refine(lay: Layout, prob: Problem, st: _State, steps: int = 2) -> _State:
+    """Iterative refinement of x = basis^-1 hb with the basis rows recomputed from their times.
+
+    The product-form inverse accumulates rounding over the pivots (float32 most of all); the
+    residual of the basis rows, computed afresh, and a correction through the same inverse
+    bring the active rows back to equality up to rounding.
+    """
+    gb, hb = _row_at(lay, prob, st.fam, st.tau, st.sgn)  # (k vars, k slots, B), (k slots, B)
+    gb = jnp.moveaxis(gb, 1, 0)  # (k slots, k vars, B)
+    x = st.x
+    for _ in range(steps):
+        resid = hb - kn.mv(gb, x)
+        x = x + kn.mv(st.binv, resid)
+    x = jnp.where(jnp.all(jnp.isfinite(x), axis=0), x, st.x)
+    return st._replace(x=x, hb=hb)
+
+
+# --------------------------------------------------------------------------- Newton finish
+
+
+class _Points(NamedTuple):
+    """Active points of the local reduction, one per basis slot (k, B) each."""
+
+    # int32: 0 unused, 1 interior (tau free), 2 fixed (end or scalar row), 3 end slope
+    kind: jax.Array
+    fam: jax.Array
+    tau: jax.Array
+    sgn: jax.Array
+    y: jax.Array
+
+
+_MERGE = 1e-3  # basis rows of one family and sign whose polished maxima are this close: one point
+
+
+def _merge(st: _State, tau: jax.Array) -> _Points:
+    """Active points from the basis rows, with `tau` their polished maxima.
+
+    Rows of one family and sign at the same maximum become one point carrying their summed
+    multiplier. At an end of the interval such a pair is the end value and the end slope (for
+    acceleration and jerk; the velocity's end values and slopes are fixed by the boundary
+    states); in the interior the pair is the maximum, whose time becomes an unknown.
+    """
+    dtype = st.x.dtype
+    k = st.fam.shape[0]
+    fam, sgn = st.fam, st.sgn
+    poly = fam < 3
+    end = poly & ((tau <= 0.0) | (tau >= 1.0))
+    kind = jnp.where(poly & ~end, 1, 2)
+    iota = jnp.arange(k, dtype=jnp.int32)[:, None]
+
+    def merge_into_first(j, carry):
+        # Row j joins the first earlier row i of its family and sign at the same maximum (the
+        # order of a sequential pairwise merge, vectorised over i).
+        kind, tau, y = carry
+        kind_j, tau_j, y_j = kind[j], tau[j], y[j]
+        live = (kind != 0) & (kind != 3)
+        same = (
+            (iota < j) & poly & poly[j][None] & (fam == fam[j][None]) & (sgn == sgn[j][None])
+            & (jnp.abs(tau - tau_j[None]) < _MERGE) & live & ((kind_j != 0) & (kind_j != 3))[None]
+        )
+        first = same & (jnp.cumsum(same.astype(jnp.int32), axis=0) == 1)
+        hit = jnp.any(first, axis=0)
+        end_i = kn.lead_max(jnp.where(first, end, False).astype(jnp.int32)) > 0
+        tau_i = kn.lead_sum(jnp.where(first, tau, 0.0))
+        fam_j = fam[j]
+        at_end = end_i | end[j]
+        slope = at_end & (fam_j != VEL)
+        t_end = jnp.where(end_i, tau_i, tau_j)
+        tau = jnp.where(first & at_end[None], t_end[None], tau)
+        kind = jnp.where(first & at_end[None], 2, kind)
+        y = jnp.where(first, y + y_j[None], y)
+        tau = tau.at[j].set(jnp.where(hit & slope, t_end, tau_j))
+        kind = kind.at[j].set(jnp.where(hit, jnp.where(slope, 3, 0), kind_j))
+        y = y.at[j].set(jnp.where(hit, 0.0, y_j))
+        return kind, tau, y
+
+    kind, tau, y = jax.lax.fori_loop(1, k, merge_into_first, (kind, tau, st.y))
+    return _Points(kind.astype(jnp.int32), fam, tau, sgn, y.astype(dtype))
+
+
+def _poly_derivative_rows(lay: Layout, prob: Problem, fam, tau, sgn, order: int):
+    """z-part (d, k, B) and polynomial right-hand side (k, B) of the order-th tau-derivative."""
+    dm = lay.dq1 if order == 1 else lay.dq2
+    basis = bz.basis_values(lay.m - order, tau)  # (m + 1 - order, k, B)
+    poly = fam < 3
+    scale = _select(fam, [prob.scale[0], prob.scale[1], prob.scale[2]])
+    factor = jnp.where(poly, sgn * scale, 0.0)
+    zparts = [kn.cmv((dm @ lay.qc[f]).T, basis) for f in range(3)]
+    offs = [kn.dot(basis, kn.cmv(dm, prob.coef[f])[:, None]) for f in range(3)]
+    return _select(fam, zparts) * factor, _select(fam, offs) * factor
+
+
+def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost):
+    """One Newton step on the optimality system of the local reduction (module docstring)."""
+    dtype = x.dtype
+    k = x.shape[0]
+    g0, h0 = _row_at(lay, prob, pts.fam, pts.tau, pts.sgn)  # (k vars, k slots, B), (k slots, B)
+    g1z, h1 = _poly_derivative_rows(lay, prob, pts.fam, pts.tau, pts.sgn, 1)
+    g2z, h2 = _poly_derivative_rows(lay, prob, pts.fam, pts.tau, pts.sgn, 2)
+    pad = jnp.zeros((3,) + pts.tau.shape, dtype)
+    g1 = jnp.concatenate([g1z, pad], axis=0)
+    g2 = jnp.concatenate([g2z, pad], axis=0)
+    xs = x[:, None]
+    f2 = kn.lead_sum(g0 * xs) - h0  # constraint values at the points, (k slots, B)
+    f3 = kn.lead_sum(g1 * xs) + h1  # their tau-slopes (h's polynomial part enters with -)
+    kap = kn.lead_sum(g2 * xs) + h2  # and curvatures
+    interior = (pts.kind == 1) & (kap < 0)
+    slope = pts.kind == 3
+    side = jnp.where(pts.tau < 0.5, 1.0, -1.0).astype(dtype)
+    active = pts.kind != 0
+    safe_k = jnp.where(interior, kap, -1.0)
+    coeff = jnp.where(slope[None], side[None] * g1, g0)
+    rowv = jnp.where(interior[None], g0 - (f3 / safe_k)[None] * g1, coeff)
+    rhs2 = jnp.where(interior, -f2 + f3 * f3 / safe_k, jnp.where(slope, -side * f3, -f2))
+    yw = jnp.where(interior, pts.y / safe_k, 0.0)
+    hess = -kn.lead_sum(jnp.moveaxis(g1[:, None] * g1[None, :] * yw[None, None], 2, 0))
+    r1 = -cost - kn.lead_sum(jnp.moveaxis(coeff * pts.y[None], 1, 0))
+    r1 = r1 + kn.lead_sum(jnp.moveaxis(g1 * (yw * f3)[None], 1, 0))
+    eye = jnp.broadcast_to(jnp.eye(k, dtype=dtype)[:, :, None], (k, k) + x.shape[1:])
+    top = jnp.concatenate([hess, jnp.where(active[None], coeff, 0.0)], axis=1)
+    rowsv = jnp.moveaxis(rowv, 0, 1)  # (k slots, k vars, B)
+    bottom = jnp.concatenate(
+        [jnp.where(active[:, None], rowsv, 0.0), jnp.where(active[:, None], 0.0, eye)], axis=1
+    )
+    kkt = jnp.concatenate([top, bottom], axis=0)
+    rhs = jnp.concatenate([r1, jnp.where(active, rhs2, -pts.y)], axis=0)
+    sol = kn.solve_small(kkt, rhs)
+    dx, dy = sol[:k], sol[k:]
+    dtau = -(f3 + kn.lead_sum(g1 * dx[:, None])) / safe_k
+    dtau = jnp.clip(dtau, -lay.half_width, lay.half_width)
+    tau = jnp.where(interior, jnp.clip(pts.tau + dtau, 0.0, 1.0), pts.tau)
+    return x + dx, pts._replace(tau=tau, y=pts.y + dy)
+
+
+def active_points(lay: Layout, prob: Problem, st: _State, settings) -> _Points:
+    """The basis rows' polished maxima, merged into the active points of the local reduction."""
+    poly = st.fam < 3
+    coefs = family_coefs(lay, prob, st.x)
+    coef = _select(jnp.where(poly, st.fam, ACC)[None], [c[:, None] for c in coefs])
+    tau = polish(lay, coef, st.tau, st.sgn, 2 * settings.polish_steps)
+    return _merge(st, jnp.where(poly, tau, st.tau))
+
+
+def newton_finish(lay: Layout, prob: Problem, offsets, st: _State, settings, pts=None) -> tuple:
+    """Newton's point from the exchange's basis, its continuous-time violation, objective and
+    active points."""
+    dtype = st.x.dtype
+    d = lay.d
+    if pts is None:
+        pts = active_points(lay, prob, st, settings)
+    cost = jnp.concatenate(
+        [jnp.zeros((d,) + prob.weight.shape[1:], dtype), prob.weight,
+         jnp.full((1,) + prob.weight.shape[1:], settings.penalty, dtype)], axis=0)
+    x, pts = jax.lax.fori_loop(
+        0, settings.newton_steps,
+        lambda _, c: _newton_step(lay, prob, c[0], c[1], cost), (st.x, pts),
+    )
+    finite = jnp.all(jnp.isfinite(x), axis=0)
+    x = jnp.where(finite, x, st.x)
+    viol = continuous_violation(
+        lay, prob, offsets, st._replace(x=x, fam=pts.fam, tau=pts.tau, sgn=pts.sgn),
+        settings.polish_steps,
+    )
+    return x, jnp.where(finite, viol, jnp.inf), kn.lead_sum(cost * x), pts
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
+    """Solve a tile of segment LPs (batch-minor `Problem`); see the module docstring."""
+    tol = _tolerance(prob.coef.dtype)
+    offsets = grid_offsets(lay, prob)
+    st = _initial_state(lay, prob, settings.penalty)
+
+    st = _pivot_loop(
+        st, lambda st: _grid_row(lay, prob, offsets, st.x), settings.max_pivots, tol, True
+    )
+    pivots = st.pivots
+    if settings.fine_grid:
+        fine = layout(lay.d + 3, settings.fine_grid)
+        fine_offsets = grid_offsets(fine, prob)
+        st = refine(lay, prob, st)
+        st = _pivot_loop(
+            st._replace(done=jnp.zeros_like(st.done)),
+            lambda st: _grid_row(fine, prob, fine_offsets, st.x), settings.max_pivots, tol, True,
+        )
+
+    def price(st):
+        return _continuous_row(lay, prob, offsets, st, settings.polish_steps)
+
+    st = refine(lay, prob, st)
+    rounds = max(1, settings.exchange_pivots // 8)
+    per = -(-settings.exchange_pivots // rounds)
+
+    def exchange_round(_, st):
+        st = st._replace(done=jnp.zeros_like(st.done))
+        return refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1)
+
+    st = jax.lax.fori_loop(0, rounds, exchange_round, st)
+    st = refine(lay, prob, st)
+    viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
+    pts0 = active_points(lay, prob, st, settings)
+    pts = pts0
+    if settings.newton_steps:
+        x_n, viol_n, obj_n, pts_n = newton_finish(lay, prob, offsets, st, settings, pts0)
+        cost = jnp.concatenate([jnp.zeros((lay.d,) + prob.weight.shape[1:], st.x.dtype),
+                                prob.weight, jnp.full((1,) + prob.weight.shape[1:],
+                                                      settings.penalty, st.x.dtype)], axis=0)
+        obj = kn.lead_sum(cost * st.x)
+        tol = _tolerance(st.x.dtype)
+        # Newton's point replaces the exchange's where it is no more violated and no worse.
+        no_worse = obj_n <= obj + 1e3 * tol * (1 + jnp.abs(obj))
+        take = (viol_n <= jnp.maximum(viol, 10 * tol)) & no_worse
+        take = take | (viol_n < 0.25 * viol)
+        st = st._replace(x=jnp.where(take, x_n, st.x))
+        viol = jnp.where(take, viol_n, viol)
+        pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), pts_n, pts0)
+    return Solution(st.x, viol, pivots, st.fam, st.tau, st.sgn, pts)

@@ -1,0 +1,269 @@
+"""The planner core: certificate, exact solver, kernels, derivatives and batching.
+
+References never share the planner's approximations: the certificate is checked against a
+dense evaluation (40,001 points), the exact solver against HiGHS on a dense-grid LP of the same
+degree (1,001 points, `reference.sampled_lp`), gradients against central finite differences.
+"""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxqpso import SegmentProblem, plan_segments, reference
+from jaxqpso import _bernstein as bz
+from jaxqpso import _certificate as cert
+from jaxqpso import _kernels as kn
+
+FIELDS = reference.FIELDS
+
+
+def _problem(ps, dtype, index=slice(None)):
+    return SegmentProblem(*(jnp.asarray(ps[k][index], dtype) for k in FIELDS))
+
+
+# --------------------------------------------------------------------------- certificate
+
+
+@pytest.mark.parametrize("m", [8, 11])
+def test_certificate_bounds_the_dense_maximum_and_is_tight(x64, m):
+    """On random polynomials (coefficients N(0, 1), 2,000 per degree): the bound is never
+    below the 40,001-point dense maximum beyond rounding, and exceeds it by <= 1e-6 at the
+    median and <= 5e-3 at the 99th percentile (extrema that share a cell are bounded less
+    tightly; the planner's own plans are measured in README)."""
+    c = np.random.default_rng(m).normal(size=(m + 1, 2000))
+    bound = np.asarray(jax.jit(cert.max_abs_bound)(jnp.asarray(c)))
+    dense = np.abs(bz.basis_matrix(m, np.linspace(0, 1, 40001)) @ c).max(axis=0)
+    rel = bound / dense - 1
+    assert rel.min() >= -1e-12
+    assert np.median(rel) <= 1e-6
+    assert np.percentile(rel, 99) <= 5e-3
+
+
+def test_certificate_of_a_line_and_of_a_known_peak(x64):
+    # a(tau) = 1 - 4 (tau - 1/2)^2 has max |a| = 1 at tau = 1/2 (quadratic, Bernstein 0, 1, 0
+    # scaled by 2: B = [0, 2, 0] gives 4 tau (1 - tau), peak 1).
+    c = jnp.asarray([[0.0, 2.0, 0.0], [1.0, 1.0, -3.0]]).T
+    bound = np.asarray(cert.max_abs_bound(c))
+    np.testing.assert_allclose(bound, [1.0, 3.0], rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@pytest.mark.parametrize("name", ["lead_sum", "lead_max", "lead_min", "lead_argmin", "lead_argmax"])
+def test_cpu_and_plain_reductions_agree(name, x64):
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(13, 7, 5)))
+    fn = getattr(kn, name)
+    with kn.forms(True):
+        cpu = jax.tree_util.tree_map(np.asarray, fn(x))
+    with kn.forms(False):
+        plain = jax.tree_util.tree_map(np.asarray, fn(x))
+    for a, b in zip(jax.tree_util.tree_leaves(cpu), jax.tree_util.tree_leaves(plain), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+
+
+def test_cpu_and_plain_products_agree(x64):
+    rng = np.random.default_rng(1)
+    a = jnp.asarray(rng.normal(size=(6, 6, 9)))
+    v = jnp.asarray(rng.normal(size=(6, 9)))
+    m = rng.normal(size=(4, 6))
+    outs = {}
+    for cpu in (True, False):
+        with kn.forms(cpu), jax.numpy_rank_promotion("allow"):  # batch-minor broadcasting
+            outs[cpu] = [np.asarray(f) for f in (kn.mv(a, v), kn.mtv(a, v), kn.cmv(m, v),
+                                                  kn.dot(v, v), kn.solve_small(a, v))]
+    for a_, b_ in zip(outs[True], outs[False], strict=True):
+        np.testing.assert_allclose(a_, b_, rtol=1e-10, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- exact solver
+
+
+@pytest.fixture(scope="module")
+def lp_set():
+    """40 seeded random problems with HiGHS dense-grid optima at degree 10."""
+    ps = reference.random_problems(11, 40)
+    sols = [reference.sampled_lp({k: float(ps[k][i]) for k in FIELDS}, 10, 1001)
+            for i in range(40)]
+    return ps, sols
+
+
+def test_exact_solver_matches_the_dense_lp(x64, lp_set):
+    """Degree 10, float64, solver="exact": no false claim (dense excess <= 1e-9 wherever
+    feasible), every problem the dense LP solves with a 0.5 % margin is certified, and the
+    certified peak is within 5e-4 of the LP optimum at the median and 5e-3 at the maximum."""
+    ps, sols = lp_set
+    plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact")
+    feasible = np.asarray(plan.feasible)
+    chk = reference.dense_check(ps, np.asarray(plan.coeffs), 20001)
+    assert np.all(chk.max_violation[feasible] <= 1e-9)
+    lp_ok = np.array([s.status == "optimal" for s in sols])
+    lp_peak = np.array([s.peak_acceleration for s in sols])
+    assert lp_ok.mean() > 0.9
+    margin_ok = []
+    for i in np.flatnonzero(lp_ok & ~feasible):
+        pr = {k: float(ps[k][i]) for k in FIELDS}
+        for k in ("vmax", "amax", "jmax"):
+            pr[k] *= 0.995
+        margin_ok.append(reference.sampled_lp(pr, 10, 1001).status == "optimal")
+    assert not any(margin_ok)
+    both = lp_ok & feasible
+    gap = np.asarray(plan.peak_acceleration)[both] / lp_peak[both] - 1
+    assert gap.min() >= -1e-6  # a dense LP of 1,001 points is a relaxation up to ~1e-6
+    assert np.median(gap) <= 5e-4
+    assert gap.max() <= 5e-3
+    # The certified peaks are the dense maxima up to the certificate's tightness.
+    np.testing.assert_allclose(np.asarray(plan.peak_acceleration), chk.peak_acceleration,
+                               rtol=1e-4)
+
+
+def test_exact_plan_meets_boundary_conditions_and_reports_violation(x64):
+    ps = reference.random_problems(3, 16)
+    plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact")
+    chk = reference.dense_check(ps, np.asarray(plan.coeffs), 4001)
+    assert chk.max_boundary_error.max() <= 1e-8
+    # The reported violation bounds the dense one from above and is tight to 1e-4.
+    dense = chk.max_violation
+    mv = np.asarray(plan.max_violation)
+    assert np.all(mv >= dense - 1e-9)
+    assert np.all(mv <= dense + 1e-4 * (1 + dense))
+
+
+def test_exact_needs_a_peak_objective():
+    p = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 5.0, 10.0, 100.0)
+    with pytest.raises(ValueError, match="solver='exact' needs a peak objective"):
+        plan_segments(p, key=jax.random.key(0), solver="exact", objective="jerk_squared")
+    with pytest.raises(ValueError, match="solver must be one of"):
+        plan_segments(p, key=jax.random.key(0), solver="simplex")
+
+
+def test_peak_jerk_objective_is_minimised_exactly(x64):
+    """The peak-jerk optimum of a rest-to-rest move is not above the peak jerk of the
+    peak-acceleration optimum, and each objective's own peak is the smaller one."""
+    p = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 5.0, 10.0, 100.0)
+    by_a = plan_segments(p, key=jax.random.key(0), solver="exact")
+    by_j = plan_segments(p, key=jax.random.key(0), solver="exact", objective="peak_jerk")
+    assert bool(by_a.feasible) and bool(by_j.feasible)
+    assert float(by_j.peak_jerk) <= float(by_a.peak_jerk) * (1 + 1e-6)
+    assert float(by_a.peak_acceleration) <= float(by_j.peak_acceleration) * (1 + 1e-6)
+    # The jerk optimum of a rest-to-rest move of D in T is at least 32 D / T^3 (bang-bang jerk
+    # of four equal phases); the polynomial cannot beat it.
+    assert float(by_j.peak_jerk) >= 32.0 * (1 - 1e-6)
+
+
+# --------------------------------------------------------------------------- derivatives
+
+
+def test_gradients_match_central_differences(x64):
+    """d(sum peak |a|)/d(p1, duration) on rest-to-rest moves whose peak is set by the
+    acceleration alone (loose velocity and jerk limits): implicit differentiation agrees with
+    central differences (step 1e-6 relative) to 1e-6 relative; the analytic value for a
+    rest-to-rest move scales as D / T^2, so d/dp1 = peak / D and d/dT = -2 peak / T."""
+    d = jnp.asarray([0.5, 1.0, 2.0])
+    t = jnp.asarray([1.0, 1.5, 0.8])
+
+    def peak(d, t):
+        p = SegmentProblem(0.0, 0.0, 0.0, d, 0.0, 0.0, t, 1e3, 1e3, 1e6)
+        return plan_segments(p, key=jax.random.key(0), solver="exact", check=False).peak_acceleration
+
+    f = jax.jit(lambda d, t: peak(d, t).sum())
+    g_d, g_t = jax.grad(f, argnums=(0, 1))(d, t)
+    values = np.asarray(jax.jit(peak)(d, t))
+    np.testing.assert_allclose(np.asarray(g_d), values / np.asarray(d), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(g_t), -2 * values / np.asarray(t), rtol=1e-6)
+    h = 1e-6
+    fd = (np.asarray(jax.jit(peak)(d * (1 + h), t)) - np.asarray(jax.jit(peak)(d * (1 - h), t)))
+    np.testing.assert_allclose(np.asarray(g_d), fd / (2 * h * np.asarray(d)), rtol=1e-6)
+    # Forward mode gives the same derivative.
+    jf = jax.jacfwd(lambda d: jax.jit(peak)(d, t))(d)
+    np.testing.assert_allclose(np.diag(np.asarray(jf)), np.asarray(g_d), rtol=1e-9)
+
+
+def test_gradients_with_active_velocity_and_jerk_limits(x64):
+    """Where velocity and jerk limits are active, d peak / d vmax and d peak / d jmax are
+    nonzero and agree with central differences to 1e-5 relative."""
+    def peak(vmax, jmax):
+        p = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, vmax, 100.0, jmax)
+        return plan_segments(p, key=jax.random.key(0), solver="exact", check=False).peak_acceleration
+
+    vmax, jmax = jnp.asarray([1.6, 1.7]), jnp.asarray([60.0, 80.0])
+    f = jax.jit(lambda v, j: peak(v, j).sum())
+    g_v, g_j = (np.asarray(g) for g in jax.grad(f, argnums=(0, 1))(vmax, jmax))
+    pk = jax.jit(peak)
+    h = 1e-6
+    fd_v = (np.asarray(pk(vmax * (1 + h), jmax)) - np.asarray(pk(vmax * (1 - h), jmax)))
+    fd_j = (np.asarray(pk(vmax, jmax * (1 + h))) - np.asarray(pk(vmax, jmax * (1 - h))))
+    fd_v, fd_j = fd_v / (2 * h * np.asarray(vmax)), fd_j / (2 * h * np.asarray(jmax))
+    assert np.all(np.abs(g_v) + np.abs(g_j) > 0)
+    np.testing.assert_allclose(g_v, fd_v, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(g_j, fd_j, rtol=1e-5, atol=1e-7)
+
+
+# --------------------------------------------------------------------------- transforms, batching
+
+
+def test_no_retrace_when_only_the_data_change():
+    ps = reference.random_problems(5, 8)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(p):
+        return plan_segments(p, key=jax.random.key(0), solver="exact", check=False, tile=8)
+
+    a = run(_problem(ps, jnp.float32))
+    b = run(_problem(reference.random_problems(6, 8), jnp.float32))
+    assert not np.array_equal(np.asarray(a.coeffs), np.asarray(b.coeffs))
+
+
+def test_plans_under_vmap_and_scan_match_the_batch():
+    ps = reference.random_problems(8, 6)
+    p = _problem(ps, jnp.float32)
+    kw = dict(key=jax.random.key(0), solver="exact", check=False, tile=2)
+    direct = plan_segments(p, **kw)
+    stacked = jax.tree_util.tree_map(lambda x: x.reshape(3, 2), p)
+    mapped = jax.vmap(lambda q: plan_segments(q, **kw))(stacked)
+    _, scanned = jax.lax.scan(lambda c, q: (c, plan_segments(q, **kw)), 0, stacked)
+    # Under vmap/scan the tile compiles inside the caller's programme: rounding differs, and
+    # where the optimum is not unique (float32, tie-break 1e-5) so may the coefficients; the
+    # certified peak and feasibility agree.
+    for other in (mapped, scanned):
+        np.testing.assert_allclose(np.asarray(other.peak_acceleration).reshape(6),
+                                   np.asarray(direct.peak_acceleration), rtol=2e-4)
+        np.testing.assert_array_equal(np.asarray(other.feasible).reshape(6),
+                                      np.asarray(direct.feasible))
+
+
+def test_plans_agree_across_batch_sizes_and_tiles():
+    """Same tile: bitwise. Different tiles (chosen from the batch), float32: the certified peaks
+    agree to 2e-4 relative; feasibility agrees except on borderline rows, certified feasible in
+    one and within 1e-4 of every limit in the other (coefficients may differ where the optimum
+    is not unique)."""
+    ps = reference.random_problems(9, 24)
+    p = _problem(ps, jnp.float32)
+    head = _problem(ps, jnp.float32, slice(0, 5))
+    kw = dict(key=jax.random.key(0), solver="exact")
+    full8 = plan_segments(p, tile=8, **kw)
+    head8 = plan_segments(head, tile=8, **kw)
+    np.testing.assert_array_equal(np.asarray(full8.coeffs)[:5], np.asarray(head8.coeffs))
+    auto = plan_segments(head, **kw)  # tile 8 from the batch of 5
+    full32 = plan_segments(p, **kw)  # tile 32
+    for a, b in ((auto, head8), (full32, full8)):
+        np.testing.assert_allclose(np.asarray(a.peak_acceleration),
+                                   np.asarray(b.peak_acceleration), rtol=2e-4)
+        differ = np.asarray(a.feasible) != np.asarray(b.feasible)
+        assert differ.sum() <= 1
+        worst = np.maximum(np.asarray(a.max_violation), np.asarray(b.max_violation))
+        assert np.all(worst[differ] <= 1e-4)
+
+
+def test_single_segment_and_float32_float64_agree(x64):
+    p = SegmentProblem(0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 1.2, 2.0, 6.0, 60.0)
+    f64 = plan_segments(p, key=jax.random.key(0), solver="exact")
+    f32 = plan_segments(SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0),
+                        solver="exact")
+    assert f64.coeffs.dtype == jnp.float64 and f32.coeffs.dtype == jnp.float32
+    assert bool(f64.feasible) and bool(f32.feasible)
+    np.testing.assert_allclose(float(f32.peak_acceleration), float(f64.peak_acceleration),
+                               rtol=1e-4)
