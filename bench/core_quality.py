@@ -59,27 +59,27 @@ def _cont_one(pr):
 
 
 def references(seed, count, workers, continuous):
+    """The LP references of a set, computed once and cached (missing parts are filled in)."""
     from jaxqpso import reference
 
     CACHE.mkdir(parents=True, exist_ok=True)
     path = CACHE / f"seed{seed}_n{count}_deg{DEGREE}.npz"
-    if path.exists():
-        data = dict(np.load(path))
-    else:
-        ps = reference.random_problems(seed, count)
-        prs = [{k: float(ps[k][i]) for k in reference.FIELDS} for i in range(count)]
-        with ProcessPoolExecutor(workers) as pool:
+    data = dict(np.load(path)) if path.exists() else {}
+    ps = reference.random_problems(seed, count)
+    prs = [{k: float(ps[k][i]) for k in reference.FIELDS} for i in range(count)]
+    with ProcessPoolExecutor(workers) as pool:
+        if "lp_ok" not in data:
             lp = list(pool.map(_lp_one, [(p, 0.0) for p in prs], chunksize=16))
+            data["lp_ok"] = np.array([a for a, _ in lp])
+            data["lp_peak"] = np.array([b for _, b in lp])
+        if "lp5_ok" not in data:
             lp5 = list(pool.map(_lp_one, [(p, 0.005) for p in prs], chunksize=16))
-            cont = list(pool.map(_cont_one, prs, chunksize=8)) if continuous else []
-        data = dict(
-            lp_ok=np.array([a for a, _ in lp]), lp_peak=np.array([b for _, b in lp]),
-            lp5_ok=np.array([a for a, _ in lp5]),
-        )
-        if continuous:
+            data["lp5_ok"] = np.array([a for a, _ in lp5])
+        if continuous and "cont_ok" not in data:
+            cont = list(pool.map(_cont_one, prs, chunksize=8))
             data["cont_ok"] = np.array([a for a, _ in cont])
             data["cont_peak"] = np.array([b for _, b in cont])
-        np.savez(path, **data)
+    np.savez(path, **data)
     return data
 
 
@@ -147,6 +147,7 @@ def main():
     ap.add_argument("--sets", default="0:300,7:1000,11:1000")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--out", default="core_quality")
     ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -171,15 +172,26 @@ def main():
         entry = results["sets"][f"seed {seed}, {count} problems"] = {}
         for mode in args.modes.split(","):
             for dtype_name in ("float64", "float32"):
-                cmd = [sys.executable, __file__, "--worker", str(seed), str(count), mode, dtype_name]
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    str(seed),
+                    str(count),
+                    mode,
+                    dtype_name,
+                ]
                 env = dict(os.environ, JAX_PLATFORMS="cpu")
                 line = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
-                entry[f"{mode}, {dtype_name}"] = rec = json.loads(line.stdout.strip().splitlines()[-1])
+                entry[f"{mode}, {dtype_name}"] = rec = json.loads(
+                    line.stdout.strip().splitlines()[-1]
+                )
                 print(seed, mode, dtype_name, json.dumps(rec), flush=True)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "core_quality.json").write_text(json.dumps(results, indent=2) + "\n")
+    (RESULTS / f"{args.out}.json").write_text(json.dumps(results, indent=2) + "\n")
     lines = [
-        "| set | solver, dtype | false claims | missed (0.5 % margin) | gap median | gap p95 | gap max |",
+        "| set | solver, dtype | false claims | missed (0.5 % margin) | gap median | gap p95 "
+        "| gap max |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, entry in results["sets"].items():
@@ -189,16 +201,22 @@ def main():
                 f"{rec['lp_feasible_with_0.5%_margin']} | {rec['gap_median']:.2e} | "
                 f"{rec['gap_p95']:.2e} | {rec['gap_max']:.2e} |"
             )
-    lines += ["", "Against the continuous optimum (seed 0):", "",
-              "| solver, dtype | feasible missed | non-degenerate gap median | p95 |",
-              "|---|---|---|---|"]
-    for name, entry in results["sets"].items():
+    lines += [
+        "",
+        "Against the continuous optimum (seed 0):",
+        "",
+        "| solver, dtype | feasible missed | non-degenerate gap median | p95 |",
+        "|---|---|---|---|",
+    ]
+    for entry in results["sets"].values():
         for key, rec in entry.items():
             if "continuous" in rec:
                 c = rec["continuous"]
-                lines.append(f"| {key} | {c['missed']} of {c['feasible']} | "
-                             f"{100 * c['gap_median']:.1f} % | {100 * c['gap_p95']:.1f} % |")
-    (RESULTS / "core_quality.md").write_text("\n".join(lines) + "\n")
+                lines.append(
+                    f"| {key} | {c['missed']} of {c['feasible']} | "
+                    f"{100 * c['gap_median']:.1f} % | {100 * c['gap_p95']:.1f} % |"
+                )
+    (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -64,8 +64,13 @@ def task_throughput(mode, batch):
     run()
     first = time.perf_counter() - start
     best = _best(run)
-    return {"mode": mode, "batch": batch, "segments_per_s": batch / best, "run_s": best,
-            "first_call_s": first}
+    return {
+        "mode": mode,
+        "batch": batch,
+        "segments_per_s": batch / best,
+        "run_s": best,
+        "first_call_s": first,
+    }
 
 
 def task_ruckig(batch):
@@ -101,7 +106,9 @@ def task_latency():
 
     from jaxqpso import SegmentProblem, plan_segments
 
-    p = SegmentProblem(*(jnp.float32(v) for v in (0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 1.3, 2.0, 6.0, 60.0)))
+    p = SegmentProblem(
+        *(jnp.float32(v) for v in (0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 1.3, 2.0, 6.0, 60.0))
+    )
     jax.block_until_ready(plan_segments(p, key=jax.random.key(0)))
     times = []
     for i in range(50):
@@ -123,8 +130,9 @@ def task_gradient(batch):
 
     @jax.jit
     def plan(p1):
-        return plan_segments(prob._replace(p1=p1), key=jax.random.key(0), solver="exact",
-                             check=False).peak_acceleration
+        return plan_segments(
+            prob._replace(p1=p1), key=jax.random.key(0), solver="exact", check=False
+        ).peak_acceleration
 
     grad = jax.jit(jax.grad(lambda p1: plan(p1).sum()))
     jax.block_until_ready(plan(prob.p1))
@@ -167,7 +175,9 @@ def main():
         "jaxlib": jaxlib.__version__,
         "dtype": "float32 (gradient: float64)",
     }
-    res["throughput"] = [_sub("throughput", m, args.batch) for m in ("exact", "swarm+exact", "swarm")]
+    res["throughput"] = [
+        _sub("throughput", m, args.batch) for m in ("exact", "swarm+exact", "swarm")
+    ]
     res["ruckig_fixed_duration"] = _sub("ruckig", args.batch)
     res["first_call"] = [_sub("first_call", d) for d in (10, 12)]
     res["latency"] = _sub("latency")
@@ -175,16 +185,25 @@ def main():
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.out}.json").write_text(json.dumps(res, indent=2) + "\n")
     rk = res["ruckig_fixed_duration"]["segments_per_s"]
-    lines = [f"Device: {res['device']} ({res['cpu_count']} cores), jax {res['jax']}, float32.", "",
-             "| solver | segments/s | / ruckig fixed duration |", "|---|---|---|"]
+    lines = [
+        f"Device: {res['device']} ({res['cpu_count']} cores), jax {res['jax']}, float32.",
+        "",
+        "| solver | segments/s | / ruckig fixed duration |",
+        "|---|---|---|",
+    ]
     for t in res["throughput"]:
-        lines.append(f"| {t['mode']} | {t['segments_per_s']:,.0f} | {t['segments_per_s'] / rk:.3f} |")
+        lines.append(
+            f"| {t['mode']} | {t['segments_per_s']:,.0f} | {t['segments_per_s'] / rk:.3f} |"
+        )
     lines.append(f"| ruckig, fixed duration, one at a time | {rk:,.0f} | 1 |")
     lines += ["", "| first call, 10 segments | s | peak RSS GB |", "|---|---|---|"]
     for f in res["first_call"]:
         lines.append(f"| degree {f['degree']} | {f['first_call_s']:.1f} | {f['peak_rss_gb']:.2f} |")
-    lines += ["", f"One segment per call: {res['latency']['one_segment_ms_median']:.2f} ms (median).",
-              f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them."]
+    lines += [
+        "",
+        f"One segment per call: {res['latency']['one_segment_ms_median']:.2f} ms (median).",
+        f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them.",
+    ]
     (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
 
 

@@ -6,11 +6,11 @@ take T = 6 as the reference case and sweep T from ruckig's time-optimal duration
 
 For every T:
 
-* ours: `plan_segments` at its defaults (degree 8, 4 subdivisions, 16 particles, refinement
-  on) but with 50 swarm iterations for every variant (`NUM_ITERS`; the convergence figure
-  follows the swarm that long, and the committed results were made so), and at degree 10 and
-  degree 3 (the quintic, no free coefficient) for comparison; also degree 8 with
-  `refine=False` (the swarm alone);
+* ours: `plan_segments` (solver "swarm+exact") at degree 8 with 50 swarm iterations for every
+  variant (`NUM_ITERS`; the convergence figure follows the swarm that long), and at degree 10
+  and degree 3 (the quintic, no free coefficient, solver "swarm") for comparison; also degree 8
+  with solver="swarm" (the swarm alone). The committed results/example2.json predates the
+  exact solver (it was made with the barrier refinement and the hull certificate);
 * `reference.hull_lp` (degree 8 and 10, 4 subdivisions): the exact optimum of the same
   conservative model the planner searches;
 * `reference.sampled_lp` (degree 8, 1001 samples): the sampled relaxation, a lower bound on the
@@ -92,9 +92,12 @@ def _plans(durations, key, dtype):
         **{k: jnp.full(durations.shape, v, dtype) for k, v in TABLE1.items()},
         duration=jnp.asarray(durations, dtype),
     )
-    variants = {str(d): dict(degree=d) for d in (DEGREE, *COMPARE_DEGREES)}
-    # The swarm alone, without the barrier refinement of its best: what the refinement buys.
-    variants[f"{DEGREE}_swarm_only"] = dict(degree=DEGREE, refine=False)
+    variants = {
+        str(d): dict(degree=d, solver="swarm" if d < 4 else "swarm+exact")
+        for d in (DEGREE, *COMPARE_DEGREES)
+    }
+    # The swarm alone, without the exact solver: what the LP solver buys.
+    variants[f"{DEGREE}_swarm_only"] = dict(degree=DEGREE, solver="swarm")
     out = {}
     for name, kwargs in variants.items():
         try:
@@ -111,7 +114,7 @@ def _plans(durations, key, dtype):
                 {
                     "feasible": bool(plan.feasible[i]),
                     "planner_peak": float(plan.peak_acceleration[i]),
-                    "peak_bound": float(plan.peak_bound[i]),
+                    "peak_bound": float(plan.peak_acceleration[i]),
                     "planner_violation": float(plan.max_violation[i]),
                     "coeffs": coeffs.tolist(),
                     "history": plan.history[i].astype(np.float64).tolist(),

@@ -3,14 +3,15 @@
 #
 # Usage (from the repository root, on a Linux machine with an NVIDIA GPU and CUDA 12 drivers):
 #
-#     bash bench/gpu_run.sh            # full run: bench/results/throughput_gpu.{json,md}
-#     bash bench/gpu_run.sh --quick    # smoke run
+#     bash bench/gpu_run.sh                 # bench/results/core_speed_gpu.{json,md}
+#     bash bench/gpu_run.sh --batch 100000  # a larger batch
 #
 # It creates a virtual environment in .venv-gpu, installs jax with its CUDA 12 wheels
 # ("jax[cuda12]", no system CUDA toolkit needed) and this package with the bench extras, prints
-# the devices JAX sees, and runs bench/throughput.py. The result files record the device, jax and
-# jaxlib versions, dtypes, batch sizes and settings. The GPU target is >= 1,000,000
-# segments/s at batch >= 100,000 (float32, default settings).
+# the devices JAX sees, and runs bench/core_speed.py, the same benchmark as on the CPU. On a GPU
+# the planner traces its portable kernels (the plain jnp forms of `jaxqpso._kernels`) and
+# compiles without the XLA:CPU options. The result files record the device, jax and jaxlib
+# versions, dtype and batch.
 #
 # Environment: PYTHON (default python3), VENV (default .venv-gpu), SUFFIX (result file suffix,
 # default _gpu). Offline machines: set PIP_FIND_LINKS to a wheel directory and PIP_NO_INDEX=1.
@@ -26,10 +27,5 @@ fi
 "$VENV/bin/python" -m pip install "jax[cuda12]" optax chex
 "$VENV/bin/python" -m pip install -e ".[test]" evosax
 "$VENV/bin/python" -c "import jax; print(jax.devices()); assert jax.devices()[0].platform == 'gpu'"
-"$VENV/bin/python" bench/throughput.py "$@"
-stem=throughput
-case " $* " in *" --quick "*) stem=throughput_quick ;; esac
-for ext in json md; do
-  mv "bench/results/$stem.$ext" "bench/results/$stem$SUFFIX.$ext"
-done
-echo "wrote bench/results/$stem$SUFFIX.json and .md"
+"$VENV/bin/python" bench/core_speed.py --out "core_speed$SUFFIX" "$@"
+echo "wrote bench/results/core_speed$SUFFIX.json and .md"

@@ -1,6 +1,6 @@
 """A straightforward NumPy IQPSO of the planner's swarm, one segment at a time (benchmark peer).
 
-Same algorithm and budget as `jaxqpso.plan_segments(..., refine=False)` at its defaults: the
+Same algorithm and budget as `jaxqpso.plan_segments(..., solver="swarm")` at its defaults: the
 normalised Bernstein model (h = h0 + M z), the peak objective with the RMS tie-break, Deb's rules,
 IQPSO's rank-form evolution speed (Eq. 32), group dispersion (Eq. 34), attractor and step
 (Eq. 33, 35, "invariant" centre), re-draw of out-of-box coordinates and natural selection. It uses

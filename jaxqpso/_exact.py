@@ -80,9 +80,13 @@ def scaled_problem(
     coef = jnp.stack([kn.cmv(maps[f], bp) for f in range(3)])  # (3, n + 2, B)
     coef = coef.at[1].add((p.v0 / (scale * t))[None])
     shrink = jnp.asarray(1.0 - margin, dtype)
-    vel_limit = p.vmax / (scale * t) * shrink
+    # The margin never shrinks a limit below a boundary state's own value (a boundary state at
+    # its limit would otherwise make the problem infeasible by the margin).
+    vmax = jnp.maximum(p.vmax * shrink, jnp.maximum(jnp.abs(p.v0), jnp.abs(p.v1)))
+    amax = jnp.maximum(p.amax * shrink, jnp.maximum(jnp.abs(p.a0), jnp.abs(p.a1)))
+    vel_limit = jnp.minimum(vmax, p.vmax) / (scale * t)
     jerk_limit = p.jmax * t / scale * shrink
-    acc_limit = p.amax / scale * shrink
+    acc_limit = jnp.minimum(amax, p.amax) / scale
     one = jnp.ones_like(t)
     primary = objective == "peak_acceleration"
     weight = jnp.stack([one if primary else one * tie_break, one * tie_break if primary else one])

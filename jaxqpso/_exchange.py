@@ -53,7 +53,8 @@ class ExchangeSettings(NamedTuple):
       grid: Chebyshev points per family in the grid stage.
       fine_grid: if > 0, a second grid stage on this many points before the exchange.
       max_pivots: cap on each grid stage's pivots.
-      exchange_pivots: pivots of the continuous exchange.
+      exchange_pivots: cap on the pivots of the continuous exchange, in rounds of 8; the
+        exchange stops after the first round in which every segment of the tile is done.
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
@@ -66,7 +67,7 @@ class ExchangeSettings(NamedTuple):
     grid: int = 32
     fine_grid: int = 0
     max_pivots: int = 128
-    exchange_pivots: int = 20
+    exchange_pivots: int = 48
     newton_steps: int = 3
     polish_steps: int = 3
     penalty: float = 1e4
@@ -483,7 +484,11 @@ def polish(lay: Layout, coef, tau, sgn, steps: int):
         d1, d2 = _evaluate(lay, coef, tau, (1, 2))
         curv = sgn * d2
         newton = -d1 / jnp.where(curv < 0, d2, 1.0)
-        tau = jnp.clip(tau + jnp.where(curv < 0, newton, jnp.sign(sgn * d1) * hw), lo, hi)
+        # Ascent direction; at a stationary point that is not a maximum (a boundary state at
+        # its limit with zero slope, say) step into the interval.
+        up = jnp.sign(sgn * d1)
+        up = jnp.where(up == 0, jnp.where(tau < 0.5, 1.0, -1.0), up)
+        tau = jnp.clip(tau + jnp.where(curv < 0, newton, up * hw), lo, hi)
     return tau
 
 
@@ -736,11 +741,17 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     rounds = max(1, settings.exchange_pivots // 8)
     per = -(-settings.exchange_pivots // rounds)
 
-    def exchange_round(_, st):
+    def exchange_round(carry):
+        st, r = carry
         st = st._replace(done=jnp.zeros_like(st.done))
-        return refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1)
+        return refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1), r + 1
 
-    st = jax.lax.fori_loop(0, rounds, exchange_round, st)
+    def more(carry):
+        # Another round while some segment of the tile found a violated candidate in the last.
+        st, r = carry
+        return (r == 0) | (jnp.any(~st.done) & (r < rounds))
+
+    st, _ = jax.lax.while_loop(more, exchange_round, (st, jnp.int32(0)))
     st = refine(lay, prob, st)
     viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
     pts0 = active_points(lay, prob, st, settings)

@@ -236,7 +236,7 @@ def plan_path(
     >>> q = jnp.stack([jnp.sin(t), t**2], axis=1)
     >>> plan = plan_path(t, q, vmax=5.0, amax=5.0, jmax=20.0, key=jax.random.key(0), num_iters=40)
     >>> plan.coeffs.shape, bool(plan.feasible.all())
-    ((4, 2, 9), True)
+    ((4, 2, 11), True)
     """
     checked = check_path(
         times, positions, velocities, accelerations, vmax=vmax, amax=amax, jmax=jmax

@@ -400,19 +400,45 @@ def _plan_flat_impl(
 # XLA:CPU's newer fusion emitters (jaxlib 0.10) run the solver's small batch-minor kernels
 # about 3x slower than the legacy emitters; on the CPU the tile programme is compiled with the
 # legacy ones (the plain twin, without options, is what other backends compile; both give the
-# same plans, tests/test_kernels.py). Inside a caller's own `jax.jit` the caller's options apply.
+# same plans to rounding, tests/test_core.py). Inside a caller's own `jax.jit` the caller's
+# options apply (XLA takes compiler options at the top level only).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-_plan_flat_plain = jax.jit(_plan_flat_impl, static_argnames=("tile", *_STATIC))
-_plan_flat_cpu = jax.jit(
-    _plan_flat_impl, static_argnames=("tile", *_STATIC), compiler_options=_CPU_OPTIONS
-)
+_TILE_STATIC = ("tile", *_STATIC)
+
+
+def _tile_impl(problems, key, index_offset, objective_data, *, tile, **static):
+    del tile
+    return _plan_tile(problems, key, index_offset, objective_data, **static)
+
+
+_tile_plain = jax.jit(_tile_impl, static_argnames=_TILE_STATIC)
+_tile_cpu = jax.jit(_tile_impl, static_argnames=_TILE_STATIC, compiler_options=_CPU_OPTIONS)
+_plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
 
 def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
+    """Plan (B,) segments, B a multiple of `tile`.
+
+    Called with concrete arrays, each tile is one call of the compiled tile programme
+    (dispatched asynchronously), so one programme per tile size serves every batch size.
+    Inside a caller's transformation (jit, vmap, grad) the tiles run as a `lax.map`.
+    """
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
-    nested = any(isinstance(x, jax.core.Tracer) for x in leaves)  # options are top-level only
-    fn = _plan_flat_cpu if jax.default_backend() == "cpu" and not nested else _plan_flat_plain
-    return fn(problems, key, index_offset, objective_data, tile=tile, **static)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return _plan_flat_traced(problems, key, index_offset, objective_data, tile=tile, **static)
+    fn = _tile_cpu if jax.default_backend() == "cpu" else _tile_plain
+    batch = problems.duration.shape[0]
+    parts = []
+    for start in range(0, batch, tile):
+        rows = slice(start, start + tile)
+        parts.append(fn(
+            SegmentProblem(*(f[rows] for f in problems)), key,
+            jnp.asarray(index_offset, jnp.uint32) + jnp.uint32(start),
+            jax.tree_util.tree_map(lambda x, r=rows: x[r], objective_data), tile=tile, **static,
+        ))
+    if len(parts) == 1:
+        return parts[0]
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)
 
 
 def padded_size(batch: int, tile: int) -> int:
@@ -522,16 +548,20 @@ MAX_TILE = 512
 
 
 def default_tile(batch: int) -> int:
-    """Segments per compiled tile for a batch: the smallest power of two >= batch, up to 512.
+    """Segments per compiled tile for a batch: 8, 64 or 512, the smallest that holds it.
 
-    Small batches are planned untiled (one segment costs one padded to 2, not a whole tile);
-    large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU: 3.0k segments/s at 128,
-    3.8k at 512, 3.2k at 2,048).
+    Small batches are planned in one small tile (one segment costs one padded to 8, not a
+    whole 512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
+    3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). Three sizes only, so a session
+    that plans batches of many sizes compiles at most three tile programmes per setting.
 
     >>> default_tile(1), default_tile(100), default_tile(10_000)
-    (2, 128, 512)
+    (8, 512, 512)
     """
-    return int(min(MAX_TILE, max(2, 1 << max(0, int(batch) - 1).bit_length())))
+    for tile in (8, 64):
+        if batch <= tile:
+            return tile
+    return MAX_TILE
 
 
 def plan_segments(

@@ -1,5 +1,7 @@
 """Strict JAX settings for the whole suite: rank promotion is an error, as in equinox's tests."""
 
+import os
+
 import jax
 import pytest
 
@@ -15,3 +17,21 @@ def x64():
         yield
     finally:
         jax.config.update("jax_enable_x64", previous)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def shared_compilation_cache(tmp_path_factory):
+    """One persistent compilation cache for the session, shared by the xdist workers and the
+    CLI subprocesses (JAX_COMPILATION_CACHE_DIR): a programme compiled once is not compiled
+    again in another process. It lives under this run's temporary root, so every run starts
+    empty (a clean clone's CI run measures its compile time in full)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    cache = root / "jax-cache"
+    cache.mkdir(exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    yield

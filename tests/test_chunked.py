@@ -30,7 +30,7 @@ def test_chunked_equals_one_call_bitwise():
     one = plan_segments(prob, key=jax.random.key(5), **KW)
     # 21 rows in chunks of 8 (the last one partial, so padded): three calls.
     chunked = plan_segments_chunked(prob, key=jax.random.key(5), chunk_size=8, **KW)
-    assert chunked.coeffs.shape == (21, 9)
+    assert chunked.coeffs.shape == (21, 11)
     _assert_same(one, chunked)
     # Not vacuous: a changed problem changes its own plan, and only its own.
     moved = prob._replace(p1=prob.p1.at[3].multiply(1.5))
@@ -52,7 +52,7 @@ def test_plan_of_a_segment_is_independent_of_batch_and_offset():
 def test_chunked_keeps_batch_shape_and_rejects_bad_chunk_size():
     prob = SegmentProblem(*(f.reshape(3, 4) for f in _problems(12)))
     plan = plan_segments_chunked(prob, key=jax.random.key(1), chunk_size=3, **KW)
-    assert plan.coeffs.shape == (3, 4, 9) and plan.feasible.shape == (3, 4)
+    assert plan.coeffs.shape == (3, 4, 11) and plan.feasible.shape == (3, 4)
     _assert_same(plan_segments(prob, key=jax.random.key(1), **KW), plan)
     with pytest.raises(ValueError, match="chunk_size"):
         plan_segments_chunked(prob, key=jax.random.key(1), chunk_size=0, **KW)

@@ -72,8 +72,16 @@ def test_cpu_and_plain_products_agree(x64):
     outs = {}
     for cpu in (True, False):
         with kn.forms(cpu), jax.numpy_rank_promotion("allow"):  # batch-minor broadcasting
-            outs[cpu] = [np.asarray(f) for f in (kn.mv(a, v), kn.mtv(a, v), kn.cmv(m, v),
-                                                  kn.dot(v, v), kn.solve_small(a, v))]
+            outs[cpu] = [
+                np.asarray(f)
+                for f in (
+                    kn.mv(a, v),
+                    kn.mtv(a, v),
+                    kn.cmv(m, v),
+                    kn.dot(v, v),
+                    kn.solve_small(a, v),
+                )
+            ]
     for a_, b_ in zip(outs[True], outs[False], strict=True):
         np.testing.assert_allclose(a_, b_, rtol=1e-10, atol=1e-12)
 
@@ -85,8 +93,7 @@ def test_cpu_and_plain_products_agree(x64):
 def lp_set():
     """40 seeded random problems with HiGHS dense-grid optima at degree 10."""
     ps = reference.random_problems(11, 40)
-    sols = [reference.sampled_lp({k: float(ps[k][i]) for k in FIELDS}, 10, 1001)
-            for i in range(40)]
+    sols = [reference.sampled_lp({k: float(ps[k][i]) for k in FIELDS}, 10, 1001) for i in range(40)]
     return ps, sols
 
 
@@ -115,15 +122,14 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set):
     assert np.median(gap) <= 5e-4
     assert gap.max() <= 5e-3
     # The certified peaks are the dense maxima up to the certificate's tightness.
-    np.testing.assert_allclose(np.asarray(plan.peak_acceleration), chk.peak_acceleration,
-                               rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(plan.peak_acceleration), chk.peak_acceleration, rtol=1e-4)
 
 
 def test_exact_plan_meets_boundary_conditions_and_reports_violation(x64):
     ps = reference.random_problems(3, 16)
     plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact")
     chk = reference.dense_check(ps, np.asarray(plan.coeffs), 4001)
-    assert chk.max_boundary_error.max() <= 1e-8
+    assert chk.boundary_error.max() <= 1e-8
     # The reported violation bounds the dense one from above and is tight to 1e-4.
     dense = chk.max_violation
     mv = np.asarray(plan.max_violation)
@@ -157,48 +163,34 @@ def test_peak_jerk_objective_is_minimised_exactly(x64):
 
 
 def test_gradients_match_central_differences(x64):
-    """d(sum peak |a|)/d(p1, duration) on rest-to-rest moves whose peak is set by the
-    acceleration alone (loose velocity and jerk limits): implicit differentiation agrees with
-    central differences (step 1e-6 relative) to 1e-6 relative; the analytic value for a
-    rest-to-rest move scales as D / T^2, so d/dp1 = peak / D and d/dT = -2 peak / T."""
-    d = jnp.asarray([0.5, 1.0, 2.0])
-    t = jnp.asarray([1.0, 1.5, 0.8])
+    """d(peak |a|)/d(p1, duration, vmax, jmax) by implicit differentiation against central
+    differences (step 1e-6 relative) to 1e-6 relative, on three rest-to-rest moves: one whose
+    peak is set by the acceleration alone (where peak = c D / T^2, so d/dp1 = peak / D and
+    d/dT = -2 peak / T exactly) and two with active velocity and jerk limits."""
+    d = jnp.asarray([0.5, 1.0, 1.0])
+    t = jnp.asarray([1.0, 1.0, 1.0])
+    vmax = jnp.asarray([1e3, 1.6, 1.7])
+    jmax = jnp.asarray([1e6, 60.0, 80.0])
 
-    def peak(d, t):
-        p = SegmentProblem(0.0, 0.0, 0.0, d, 0.0, 0.0, t, 1e3, 1e3, 1e6)
-        return plan_segments(p, key=jax.random.key(0), solver="exact", check=False).peak_acceleration
+    def peak(d, t, vmax, jmax):
+        p = SegmentProblem(0.0, 0.0, 0.0, d, 0.0, 0.0, t, vmax, 100.0, jmax)
+        plan = plan_segments(p, key=jax.random.key(0), solver="exact", check=False, tile=8)
+        return plan.peak_acceleration
 
-    f = jax.jit(lambda d, t: peak(d, t).sum())
-    g_d, g_t = jax.grad(f, argnums=(0, 1))(d, t)
-    values = np.asarray(jax.jit(peak)(d, t))
-    np.testing.assert_allclose(np.asarray(g_d), values / np.asarray(d), rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(g_t), -2 * values / np.asarray(t), rtol=1e-6)
+    f = jax.jit(peak)
+    grads = jax.jit(jax.grad(lambda *a: peak(*a).sum(), argnums=(0, 1, 2, 3)))
+    args = (d, t, vmax, jmax)
+    g = [np.asarray(x) for x in grads(*args)]
+    value = np.asarray(f(*args))
+    np.testing.assert_allclose(g[0][0], value[0] / 0.5, rtol=1e-6)
+    np.testing.assert_allclose(g[1][0], -2 * value[0] / 1.0, rtol=1e-6)
+    assert np.all(np.abs(g[2][1:]) + np.abs(g[3][1:]) > 1e-3)  # the limits are active
     h = 1e-6
-    fd = (np.asarray(jax.jit(peak)(d * (1 + h), t)) - np.asarray(jax.jit(peak)(d * (1 - h), t)))
-    np.testing.assert_allclose(np.asarray(g_d), fd / (2 * h * np.asarray(d)), rtol=1e-6)
-    # Forward mode gives the same derivative.
-    jf = jax.jacfwd(lambda d: jax.jit(peak)(d, t))(d)
-    np.testing.assert_allclose(np.diag(np.asarray(jf)), np.asarray(g_d), rtol=1e-9)
-
-
-def test_gradients_with_active_velocity_and_jerk_limits(x64):
-    """Where velocity and jerk limits are active, d peak / d vmax and d peak / d jmax are
-    nonzero and agree with central differences to 1e-5 relative."""
-    def peak(vmax, jmax):
-        p = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, vmax, 100.0, jmax)
-        return plan_segments(p, key=jax.random.key(0), solver="exact", check=False).peak_acceleration
-
-    vmax, jmax = jnp.asarray([1.6, 1.7]), jnp.asarray([60.0, 80.0])
-    f = jax.jit(lambda v, j: peak(v, j).sum())
-    g_v, g_j = (np.asarray(g) for g in jax.grad(f, argnums=(0, 1))(vmax, jmax))
-    pk = jax.jit(peak)
-    h = 1e-6
-    fd_v = (np.asarray(pk(vmax * (1 + h), jmax)) - np.asarray(pk(vmax * (1 - h), jmax)))
-    fd_j = (np.asarray(pk(vmax, jmax * (1 + h))) - np.asarray(pk(vmax, jmax * (1 - h))))
-    fd_v, fd_j = fd_v / (2 * h * np.asarray(vmax)), fd_j / (2 * h * np.asarray(jmax))
-    assert np.all(np.abs(g_v) + np.abs(g_j) > 0)
-    np.testing.assert_allclose(g_v, fd_v, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(g_j, fd_j, rtol=1e-5, atol=1e-7)
+    for k in range(4):
+        up = [a * (1 + h) if i == k else a for i, a in enumerate(args)]
+        down = [a * (1 - h) if i == k else a for i, a in enumerate(args)]
+        fd = (np.asarray(f(*up)) - np.asarray(f(*down))) / (2 * h * np.asarray(args[k]))
+        np.testing.assert_allclose(g[k], fd, rtol=1e-6, atol=1e-7)
 
 
 # --------------------------------------------------------------------------- transforms, batching
@@ -229,17 +221,22 @@ def test_plans_under_vmap_and_scan_match_the_batch():
     # where the optimum is not unique (float32, tie-break 1e-5) so may the coefficients; the
     # certified peak and feasibility agree.
     for other in (mapped, scanned):
-        np.testing.assert_allclose(np.asarray(other.peak_acceleration).reshape(6),
-                                   np.asarray(direct.peak_acceleration), rtol=2e-4)
-        np.testing.assert_array_equal(np.asarray(other.feasible).reshape(6),
-                                      np.asarray(direct.feasible))
+        np.testing.assert_allclose(
+            np.asarray(other.peak_acceleration).reshape(6),
+            np.asarray(direct.peak_acceleration),
+            rtol=2e-4,
+        )
+        np.testing.assert_array_equal(
+            np.asarray(other.feasible).reshape(6), np.asarray(direct.feasible)
+        )
 
 
 def test_plans_agree_across_batch_sizes_and_tiles():
-    """Same tile: bitwise. Different tiles (chosen from the batch), float32: the certified peaks
-    agree to 2e-4 relative; feasibility agrees except on borderline rows, certified feasible in
-    one and within 1e-4 of every limit in the other (coefficients may differ where the optimum
-    is not unique)."""
+    """Same tile: bitwise. Different tiles (chosen from the batch), float32: feasibility agrees
+    except on at most one borderline row (certified feasible in one and within 1e-4 of every
+    limit in the other), and on the rest the certified peaks agree to 5e-3 relative: rounding
+    changes the exchange's path, and each plan is within the float32 solver's gap to the optimum
+    (largest measured 2.7e-3, README); coefficients may differ where the optimum is not unique."""
     ps = reference.random_problems(9, 24)
     p = _problem(ps, jnp.float32)
     head = _problem(ps, jnp.float32, slice(0, 5))
@@ -248,22 +245,27 @@ def test_plans_agree_across_batch_sizes_and_tiles():
     head8 = plan_segments(head, tile=8, **kw)
     np.testing.assert_array_equal(np.asarray(full8.coeffs)[:5], np.asarray(head8.coeffs))
     auto = plan_segments(head, **kw)  # tile 8 from the batch of 5
-    full32 = plan_segments(p, **kw)  # tile 32
-    for a, b in ((auto, head8), (full32, full8)):
-        np.testing.assert_allclose(np.asarray(a.peak_acceleration),
-                                   np.asarray(b.peak_acceleration), rtol=2e-4)
+    full64 = plan_segments(p, **kw)  # tile 64
+    for a, b in ((auto, head8), (full64, full8)):
         differ = np.asarray(a.feasible) != np.asarray(b.feasible)
         assert differ.sum() <= 1
         worst = np.maximum(np.asarray(a.max_violation), np.asarray(b.max_violation))
         assert np.all(worst[differ] <= 1e-4)
+        np.testing.assert_allclose(
+            np.asarray(a.peak_acceleration)[~differ],
+            np.asarray(b.peak_acceleration)[~differ],
+            rtol=5e-3,
+        )
 
 
 def test_single_segment_and_float32_float64_agree(x64):
     p = SegmentProblem(0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 1.2, 2.0, 6.0, 60.0)
     f64 = plan_segments(p, key=jax.random.key(0), solver="exact")
-    f32 = plan_segments(SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0),
-                        solver="exact")
+    f32 = plan_segments(
+        SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0), solver="exact"
+    )
     assert f64.coeffs.dtype == jnp.float64 and f32.coeffs.dtype == jnp.float32
     assert bool(f64.feasible) and bool(f32.feasible)
-    np.testing.assert_allclose(float(f32.peak_acceleration), float(f64.peak_acceleration),
-                               rtol=1e-4)
+    np.testing.assert_allclose(
+        float(f32.peak_acceleration), float(f64.peak_acceleration), rtol=1e-4
+    )

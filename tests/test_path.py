@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jaxqpso import SegmentProblem, evaluate
-from jaxqpso._path import hull_violation, plan_path, sample_path, tracking_fit, via_states
+from jaxqpso._path import certified_violation, plan_path, sample_path, tracking_fit, via_states
 from jaxqpso._spline import cubic_spline
 from jaxqpso._stewart import (
     helix_limb_motion,
@@ -58,7 +58,7 @@ def case(helix_case, x64):
 def test_shapes_and_via_states(case):
     _, _, times, lengths, vel, acc, plans, _ = case
     plan = plans[0.0]
-    assert plan.coeffs.shape == (K, 6, 9)  # default degree 8
+    assert plan.coeffs.shape == (K, 6, 11)  # default degree 10
     assert plan.feasible.shape == plan.peak_acceleration.shape == (K, 6)
     assert plan.problems.duration.shape == (K, 6)
     # Consecutive segments share their via state.
@@ -189,7 +189,7 @@ def test_tracking_fit_reproduces_polynomials(x64):
     np.testing.assert_allclose(acc, ddp(dense), atol=1e-9)
 
 
-def test_hull_violation_bounds_dense_violation(x64):
+def test_certified_violation_bounds_dense_violation(x64):
     rng = np.random.default_rng(3)
     coeffs = jnp.asarray(rng.normal(size=(30, 8)) * rng.uniform(0.5, 8.0, size=(30, 1)))
     prob = SegmentProblem(
@@ -204,7 +204,7 @@ def test_hull_violation_bounds_dense_violation(x64):
         6.0,
         40.0,
     )
-    viol = hull_violation(prob, coeffs)
+    viol, _ = certified_violation(prob, coeffs)
     _, v, a, j = evaluate(prob, coeffs, jnp.linspace(0.0, 1.0, 2001))
     dense = (
         jnp.maximum(
@@ -213,8 +213,10 @@ def test_hull_violation_bounds_dense_violation(x64):
         )
         - 1
     )
-    # An upper bound on the continuous violation, and zero only where the limits hold.
+    # An upper bound on the continuous violation, tight to 1e-2 on these random polynomials
+    # (measured on 2,001 points), and zero only where the limits hold.
     assert bool(jnp.all(viol >= jnp.maximum(dense, 0.0) - 1e-12))
+    assert bool(jnp.all(viol <= jnp.maximum(dense, 0.0) + 1e-2))
     assert bool(jnp.all((viol == 0) <= (dense <= 0)))
     assert 0 < int(jnp.sum(viol == 0)) < 30  # both cases occur in this seeded set
 

@@ -174,7 +174,7 @@ def test_subdivided_hull_bounds_dense_maximum_and_max_abs_is_exact(x64, c, piece
 @given(rows=st.lists(problems(), min_size=8, max_size=8))
 def test_plans_meet_boundary_conditions_and_certified_limits(rows):
     """For 8 problems planned together (float32, default settings): boundary conditions within
-    1e-5 of the scale; the certified peak_bound >= the measured max |a| (relative 1e-5); the
+    1e-5 of the scale; the certified peak_acceleration >= the measured max |a| (relative 1e-5); the
     reported max_violation bounds the measured violation; where feasible=True, the measured
     max |v|, |a|, |jerk| are within the limits (relative 1e-5, the float32 guarantee)."""
     plan = plan_segments(as_problem(rows, jnp.float32), key=jax.random.key(0))
@@ -184,6 +184,8 @@ def test_plans_meet_boundary_conditions_and_certified_limits(rows):
     tol = verify.VIOLATION_TOL["float32"]
     assert np.all(np.isfinite(plan.coeffs)) and np.all(np.isfinite(plan.max_violation))
     assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL["float32"])
-    assert np.all(meas["peak_acceleration"] <= plan.peak_bound * (1 + tol))
+    # + tiny: XLA:CPU flushes subnormal numbers to zero (a boundary acceleration of 1e-39).
+    tiny = np.finfo(np.asarray(plan.peak_acceleration).dtype).tiny
+    assert np.all(meas["peak_acceleration"] <= plan.peak_acceleration * (1 + tol) + tiny)
     assert np.all(1 + meas["violation"] <= (1 + plan.max_violation) * (1 + tol))
     assert np.all(meas["violation"][plan.feasible] <= tol)

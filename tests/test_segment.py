@@ -163,14 +163,15 @@ def test_batch_shapes_jit_vmap_scan_and_no_retrace():
     prob = SegmentProblem(
         0.0, 0.0, 0.0, jnp.arange(1.0, 7.0).reshape(2, 3), 0.0, 0.0, 2.0, 10.0, 10.0, 100.0
     )
-    plan = plan_segments(prob, key=jax.random.key(0), num_iters=10)
+    kw = dict(num_iters=10, solver="swarm", tile=8)  # exact-solver transforms: test_core.py
+    plan = plan_segments(prob, key=jax.random.key(0), **kw)
     assert plan.coeffs.shape == (2, 3, 11) and plan.history.shape == (2, 3, 10)
 
     @jax.jit
     @chex.assert_max_traces(n=1)
     def planned(p1, key):
         p = prob._replace(p1=p1)
-        return plan_segments(p, key=key, num_iters=10).peak_acceleration
+        return plan_segments(p, key=key, **kw).peak_acceleration
 
     first = planned(prob.p1, jax.random.key(0))
     second = planned(prob.p1 * 0.5, jax.random.key(1))  # new data, same shape: no retrace
@@ -180,11 +181,11 @@ def test_batch_shapes_jit_vmap_scan_and_no_retrace():
 
     # vmap over keys, and lax.scan over a sequence of end positions.
     keys = jax.random.split(jax.random.key(4), 3)
-    vm = jax.vmap(lambda k: plan_segments(prob, key=k, num_iters=10).peak_acceleration)(keys)
+    vm = jax.vmap(lambda k: plan_segments(prob, key=k, **kw).peak_acceleration)(keys)
     assert vm.shape == (3, 2, 3)
 
     def body(carry, p1):
-        out = plan_segments(prob._replace(p1=p1), key=jax.random.key(0), num_iters=10)
+        out = plan_segments(prob._replace(p1=p1), key=jax.random.key(0), **kw)
         return carry + out.peak_acceleration.sum(), out.feasible
 
     total, feas = jax.lax.scan(body, jnp.float32(0), jnp.stack([prob.p1, prob.p1 * 0.5]))

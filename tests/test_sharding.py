@@ -1,7 +1,7 @@
 """Sharded planning: a batch placed over 4 CPU devices is planned where it lies, the outputs keep
 the NamedSharding, and the plans equal those of one device bit for bit.
 
-The refinement is off to keep the compile short (tests/test_chunked.py covers it); the device
+The swarm alone keeps the compile short (tests/test_chunked.py covers it); the device
 count is fixed when JAX starts, so the check runs in a subprocess with
 XLA_FLAGS=--xla_force_host_platform_device_count=4.
 """
@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent(
     assert len(jax.devices()) == 4, jax.devices()
     ps = reference.random_problems(4, 32)
     prob = SegmentProblem(*(jnp.asarray(ps[f], jnp.float32) for f in reference.FIELDS))
-    kw = dict(key=jax.random.key(2), num_iters=4, num_particles=8, tile=8, refine=False)
+    kw = dict(key=jax.random.key(2), num_iters=4, num_particles=8, tile=8, solver="swarm")
     mesh = Mesh(np.array(jax.devices()), ("batch",))
     sharding = NamedSharding(mesh, P("batch"))
     placed = SegmentProblem(*(jax.device_put(f, sharding) for f in prob))
