@@ -272,8 +272,8 @@ def test_extreme_but_valid_values(dtype, request):
     plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0)))
     assert_all_outputs_finite(plan)
     # A boundary state exactly at its limit leaves the exact solver no margin there: its plan
-    # may be certified a rounding error (1e-6, float32 1e-5) above the limit and come back infeasible
-    # (a known limitation, README "Guarantees"); every other case is as labelled.
+    # may be certified a rounding error (1e-6, float32 1e-5) above the limit and come back
+    # infeasible (a known limitation, README "Guarantees"); every other case is as labelled.
     at_limit = np.array([
         abs(p["v0"]) == p["vmax"] or abs(p["v1"]) == p["vmax"]
         or abs(p["a0"]) == p["amax"] or abs(p["a1"]) == p["amax"] for p in rows
