@@ -15,7 +15,7 @@ Each kernel has two forms:
   the tree is 6x faster than `jnp.argmin`, on a (12, 12, 512) matrix-vector product the
   unrolled form 10x faster than `jnp.einsum` (measured with `bench/kernels.py`).
 
-`tests/test_kernels.py` checks that the two forms agree. `use_cpu_forms` decides at trace
+`tests/test_core.py` checks that the two forms agree. `use_cpu_forms` decides at trace
 time; `forms(True/False)` forces one (for tests and benchmarks).
 """
 
