@@ -16,8 +16,9 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    segment is finished (a finished segment's state no longer changes, so a result does not
    depend on the other segments of its tile).
 2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8 that stop
-   once every segment of the tile is done, whose entering row is found in continuous time: the candidates are the maxima of each family near each basis row and
-   near each family's worst grid point, each located by Newton's method on the polynomial's
+   once every segment of the tile is done, whose entering row is found in continuous time:
+   the candidates are the maxima of each family near each basis row and near each family's
+   worst grid point, each located by Newton's method on the polynomial's
    derivative (`polish`). The violation between grid points falls from about 1e-3 to below
    1e-8 for almost all segments within 24-32 pivots (the convergence is linear: a maximum
    between grid points stays represented by two nearby rows); a Newton finish on the local

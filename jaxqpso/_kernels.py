@@ -13,7 +13,7 @@ Each kernel has two forms:
   XLA:CPU (jaxlib 0.10) emits a reduction over a non-minor axis, and an einsum with a batch
   axis, as a scalar loop or as one tiny library product per segment; on a (98, 512) argmin
   the tree is 6x faster than `jnp.argmin`, on a (12, 12, 512) matrix-vector product the
-  unrolled form 10x faster than `jnp.einsum` (measured with `bench/kernels.py`).
+  unrolled form 10x faster than `jnp.einsum` (measured on a 2-core CPU).
 
 `tests/test_core.py` checks that the two forms agree. `use_cpu_forms` decides at trace
 time; `forms(True/False)` forces one (for tests and benchmarks).
