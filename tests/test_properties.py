@@ -153,7 +153,9 @@ def test_subdivided_hull_bounds_dense_maximum_and_max_abs_is_exact(x64, c, piece
     n = len(c) - 1
     c = np.asarray(c)
     scale = max(float(np.abs(c).max()), 1e-300)
-    dense = np.abs(power_basis(c)(np.linspace(0.0, 1.0, 4001))).max()
+    # Dense values in Bernstein form (stable; the power-basis conversion loses ~1e-9 relative
+    # for degree-12 coefficients of mixed sign, more than the 1e-12 tolerance here).
+    dense = np.abs(_bernstein.basis_matrix(n, np.linspace(0.0, 1.0, 4001)) @ c).max()
     hull = np.abs(_bernstein.subdivision_matrix(n, pieces) @ c).max()
     finer = np.abs(_bernstein.subdivision_matrix(n, 2 * pieces) @ c).max()
     assert hull >= dense - 1e-12 * scale
