@@ -163,21 +163,3 @@ def lead_argmax(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(maximum, first index of the maximum) over axis 0; index int32."""
     value, index = lead_argmin(-x)
     return -value, index
-
-
-def materialise(tree, token: jax.Array):
-    """`tree` unchanged, computed once and stored before anything that uses it.
-
-    XLA fuses cheap elementwise producers into each of their consumers, which recomputes them
-    there; inside the solver's loops this can multiply a step's work tenfold (a ratio test
-    repeated for every element of a k x k update). A conditional is a fusion boundary:
-    `token` is any runtime scalar that is never negative (a loop counter), so the second
-    branch never runs but cannot be folded away. (`jax.lax.optimization_barrier` does not
-    stop fusion on XLA:CPU, jaxlib 0.10.)
-    """
-    return jax.lax.cond(
-        token >= 0,
-        lambda t: t,
-        lambda t: jax.tree_util.tree_map(lambda a: a - a if a.dtype != bool else a, t),
-        tree,
-    )

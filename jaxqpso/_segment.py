@@ -623,14 +623,15 @@ def plan_segments(
       tile: segments per compiled tile (static); None picks `default_tile(batch)`. The batch is
         padded to whole tiles and planned tile after tile. Within one tile size plans are
         bitwise the same in any batch size, chunking (`plan_segments_chunked`) or sharding;
-        across tile sizes XLA may vectorise differently and plans agree to rounding (tested:
-        1e-5 relative in float32, 1e-9 in float64).
+        across tile sizes XLA may vectorise differently: in float32 the certified peaks agree
+        to 5e-3 and a row within 1e-4 of a limit can flip feasibility (tests/test_core.py).
       **options: passed to the swarm method (see `jaxqpso.iqpso`).
 
     Returns:
       SegmentPlan with batch shape (*batch,).
 
-    Derivatives: `jax.grad` and `jax.jacfwd` of the plan with respect to the problem data go
+    Derivatives: `jax.grad` (tested) and forward mode of the plan with respect to the problem
+    data go
     through the exact solve by implicit differentiation (`_exact`); the swarm's plan is
     differentiated with its free coefficients held fixed.
 
