@@ -99,14 +99,6 @@ def scaled_problem(
     return prob, bp, scale
 
 
-def _cost(prob: ex.Problem, d: int, penalty: float) -> jax.Array:
-    shape = prob.weight.shape[1:]
-    dtype = prob.weight.dtype
-    return jnp.concatenate(
-        [jnp.zeros((d,) + shape, dtype), prob.weight, jnp.full((1,) + shape, penalty, dtype)]
-    )
-
-
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
 @kn.batch_minor
 def _solve_x(degree: int, grid: int, settings: ex.ExchangeSettings, prob: ex.Problem):
@@ -123,7 +115,7 @@ def _solve_x_jvp(degree, grid, settings, primals, tangents):
     sol = ex.solve(lay, prob, settings)
     x = sol.x
     pts = jax.lax.stop_gradient(sol.points)
-    cost = _cost(prob, lay.d, settings.penalty)
+    cost = ex.cost_vector(prob, lay.d, settings.penalty)
 
     def step(p):
         x1, _ = ex._newton_step(lay, p, x, pts, cost)

@@ -682,6 +682,15 @@ def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost):
     return x + dx, pts._replace(tau=tau, y=pts.y + dy)
 
 
+def cost_vector(prob: Problem, d: int, penalty: float) -> jax.Array:
+    """(k, B) objective c of x = (z, s_a, s_j, sigma): 0 on z, the weights, the penalty."""
+    shape = prob.weight.shape[1:]
+    dtype = prob.weight.dtype
+    return jnp.concatenate(
+        [jnp.zeros((d,) + shape, dtype), prob.weight, jnp.full((1,) + shape, penalty, dtype)]
+    )
+
+
 def active_points(lay: Layout, prob: Problem, st: _State, settings) -> _Points:
     """The basis rows' polished maxima, merged into the active points of the local reduction."""
     poly = st.fam < 3
@@ -694,13 +703,10 @@ def active_points(lay: Layout, prob: Problem, st: _State, settings) -> _Points:
 def newton_finish(lay: Layout, prob: Problem, offsets, st: _State, settings, pts=None) -> tuple:
     """Newton's point from the exchange's basis, its continuous-time violation, objective and
     active points."""
-    dtype = st.x.dtype
     d = lay.d
     if pts is None:
         pts = active_points(lay, prob, st, settings)
-    cost = jnp.concatenate(
-        [jnp.zeros((d,) + prob.weight.shape[1:], dtype), prob.weight,
-         jnp.full((1,) + prob.weight.shape[1:], settings.penalty, dtype)], axis=0)
+    cost = cost_vector(prob, d, settings.penalty)
     x, pts = jax.lax.fori_loop(
         0, settings.newton_steps,
         lambda _, c: _newton_step(lay, prob, c[0], c[1], cost), (st.x, pts),
@@ -760,9 +766,7 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     pts = pts0
     if settings.newton_steps:
         x_n, viol_n, obj_n, pts_n = newton_finish(lay, prob, offsets, st, settings, pts0)
-        cost = jnp.concatenate([jnp.zeros((lay.d,) + prob.weight.shape[1:], st.x.dtype),
-                                prob.weight, jnp.full((1,) + prob.weight.shape[1:],
-                                                      settings.penalty, st.x.dtype)], axis=0)
+        cost = cost_vector(prob, lay.d, settings.penalty)
         obj = kn.lead_sum(cost * st.x)
         tol = _tolerance(st.x.dtype)
         # Newton's point replaces the exchange's where it is no more violated and no worse.

@@ -340,14 +340,7 @@ def _plan_tile(
     coeffs, cert, obj = best
     plan = SegmentPlan(
         coeffs=coeffs,
-        peak_velocity=cert.peak_velocity,
-        peak_acceleration=cert.peak_acceleration,
-        peak_jerk=cert.peak_jerk,
-        velocity_violation=cert.velocity_violation,
-        acceleration_violation=cert.acceleration_violation,
-        jerk_violation=cert.jerk_violation,
-        max_violation=cert.max_violation,
-        feasible=cert.feasible,
+        **cert._asdict(),  # the certificate's fields, by name
         objective=obj,
         history=history,
         history_violation=history_v,
