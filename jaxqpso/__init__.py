@@ -7,6 +7,7 @@ from jaxqpso._bernstein import evaluate, quintic_coeffs
 from jaxqpso._certificate import Certificate
 from jaxqpso._certificate import certify_any as certify
 from jaxqpso._chunked import plan_segments_chunked
+from jaxqpso._duration import DurationResult, duration_bounds, minimum_duration
 from jaxqpso._exchange import ExchangeSettings
 from jaxqpso._io import (
     InputFileError,
@@ -52,6 +53,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Certificate",
     "CubicSpline",
+    "DurationResult",
     "ExchangeSettings",
     "HelixMotion",
     "InputFileError",
@@ -73,6 +75,7 @@ __all__ = [
     "default_solver",
     "default_tile",
     "deb_better",
+    "duration_bounds",
     "evaluate",
     "evaluate_spline",
     "helix_limb_motion",
@@ -81,6 +84,7 @@ __all__ = [
     "iqpso",
     "iter_segment_chunks",
     "minimize",
+    "minimum_duration",
     "plan_path",
     "plan_segments",
     "plan_segments_chunked",

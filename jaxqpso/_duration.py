@@ -286,7 +286,7 @@ def minimum_duration(
         groups = np.moveaxis(order, axis, -1).reshape(-1, batch[axis])
         own = good[groups]
         common = own.max(axis=1)
-        top = upper.reshape(-1)[groups].min(axis=1)
+        top = upper.reshape(-1)[groups].max(axis=1)
         finite = np.isfinite(common)
         common_start = np.where(finite, common, top)
         g_good, store, g_steps = _search(
