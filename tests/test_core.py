@@ -177,11 +177,16 @@ def test_gradients_match_central_differences(x64):
         plan = plan_segments(p, key=jax.random.key(0), solver="exact", check=False, tile=8)
         return plan.peak_acceleration
 
-    f = jax.jit(peak)
-    grads = jax.jit(jax.grad(lambda *a: peak(*a).sum(), argnums=(0, 1, 2, 3)))
+    # One compiled programme gives the per-row values (for the differences) and the gradient.
+    grad = jax.grad(lambda *a: peak(*a).sum(), argnums=(0, 1, 2, 3))
+    both = jax.jit(lambda *a: (peak(*a), grad(*a)))
     args = (d, t, vmax, jmax)
-    g = [np.asarray(x) for x in grads(*args)]
-    value = np.asarray(f(*args))
+    value, g = both(*args)
+    value, g = np.asarray(value), [np.asarray(x) for x in g]
+
+    def f(*a):
+        return np.asarray(both(*a)[0])
+
     np.testing.assert_allclose(g[0][0], value[0] / 0.5, rtol=1e-6)
     np.testing.assert_allclose(g[1][0], -2 * value[0] / 1.0, rtol=1e-6)
     assert np.all(np.abs(g[2][1:]) + np.abs(g[3][1:]) > 1e-3)  # the limits are active

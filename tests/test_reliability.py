@@ -171,14 +171,17 @@ def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free():
     rows[5]["p1"] = np.inf
     rows[6]["vmax"] = -800.0
     problem = problem_of(rows)
-    plan = host(jax.jit(lambda p, k: plan_segments(p, key=k))(problem, jax.random.key(0)))
+    # The exact solver alone: the handling of invalid rows is common to every solver
+    # (_segment._plan_tile), and it compiles in half the time of the default pipeline.
+    kw = dict(solver="exact", tile=8)
+    plan = host(jax.jit(lambda p, k: plan_segments(p, key=k, **kw))(problem, jax.random.key(0)))
     for name, x in plan._asdict().items():
         assert not np.isnan(np.asarray(x, np.float64)).any(), name
     assert plan.feasible.tolist() == [True] + [False] * 6 + [True]
     assert np.all(plan.coeffs[1:7] == 0) and np.all(np.isinf(plan.max_violation[1:7]))
     assert np.all(np.isfinite(plan.coeffs))
     # Row independence: an invalid neighbour changes nothing in a valid row (same index, key).
-    clean = host(plan_segments(problem_of([TABLE1] * 8), key=jax.random.key(0)))
+    clean = host(plan_segments(problem_of([TABLE1] * 8), key=jax.random.key(0), **kw))
     np.testing.assert_allclose(plan.coeffs[[0, 7]], clean.coeffs[[0, 7]], rtol=1e-5, atol=1e-3)
     valid = plan._replace(coeffs=plan.coeffs[[0, 7]])
     meas = measured([rows[0], rows[7]], valid, np.float32)

@@ -159,7 +159,7 @@ def test_callable_objective_with_per_segment_data():
     np.testing.assert_allclose(np.asarray(a[:, 0]), np.asarray(target), atol=1e-3)
 
 
-def test_batch_shapes_jit_vmap_scan_and_no_retrace():
+def test_batch_shapes_jit_and_no_retrace():
     prob = SegmentProblem(
         0.0, 0.0, 0.0, jnp.arange(1.0, 7.0).reshape(2, 3), 0.0, 0.0, 2.0, 10.0, 10.0, 100.0
     )
@@ -177,19 +177,9 @@ def test_batch_shapes_jit_vmap_scan_and_no_retrace():
     second = planned(prob.p1 * 0.5, jax.random.key(1))  # new data, same shape: no retrace
     assert first.shape == second.shape == (2, 3)
     # Inside a caller's jit the tile compiles without the CPU options: equal to rounding.
+    # (vmap and lax.scan of the planner: tests/test_core.py, with the exact solver; the tile
+    # programme they trace is the same whatever the solver inside it.)
     np.testing.assert_allclose(np.asarray(first), np.asarray(plan.peak_acceleration), rtol=1e-5)
-
-    # vmap over keys, and lax.scan over a sequence of end positions.
-    keys = jax.random.split(jax.random.key(4), 3)
-    vm = jax.vmap(lambda k: plan_segments(prob, key=k, **kw).peak_acceleration)(keys)
-    assert vm.shape == (3, 2, 3)
-
-    def body(carry, p1):
-        out = plan_segments(prob._replace(p1=p1), key=jax.random.key(0), **kw)
-        return carry + out.peak_acceleration.sum(), out.feasible
-
-    total, feas = jax.lax.scan(body, jnp.float32(0), jnp.stack([prob.p1, prob.p1 * 0.5]))
-    assert feas.shape == (2, 2, 3) and bool(jnp.all(feas)) and bool(jnp.isfinite(total))
 
 
 def test_same_key_same_plan_and_batch_independence():
