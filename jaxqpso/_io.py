@@ -221,19 +221,36 @@ class _CsvTable:
             ) from None
 
 
-def _csv_segment_chunks(path, chunk_size: int) -> Iterator[SegmentChunk]:
+def _required(need_duration: bool) -> tuple[str, ...]:
+    return FIELDS if need_duration else tuple(f for f in FIELDS if f != "duration")
+
+
+def _without_duration(problem: SegmentProblem, need_duration: bool) -> SegmentProblem:
+    """Where the duration is not needed (it is searched for), it reads as 1 whatever the file
+    holds, so that a missing or invalid value is not an error."""
+    if need_duration:
+        return problem
+    return problem._replace(duration=np.ones_like(problem.p0))
+
+
+def _csv_segment_chunks(path, chunk_size: int, need_duration: bool) -> Iterator[SegmentChunk]:
     with _open(path) as handle:
-        table = _CsvTable(path, FIELDS, handle)
+        table = _CsvTable(path, _required(need_duration), handle)
         has_id = ID_COLUMN in table.columns
         any_rows = False
         for offset, rows, lines in table.chunks(chunk_size):
             any_rows = True
-            problem = SegmentProblem(*(table.column(name, rows, lines, offset) for name in FIELDS))
+            problem = SegmentProblem(*(
+                table.column(name, rows, lines, offset)
+                if name in _required(need_duration) else np.ones(len(rows))
+                for name in FIELDS
+            ))  # fmt: skip
             if has_id:
                 j = table.columns[ID_COLUMN]
                 ids = [row[j].strip() if j < len(row) else "" for row in rows]
             else:
                 ids = list(range(offset, offset + len(rows)))
+            problem = _without_duration(problem, need_duration)
             yield SegmentChunk(offset, _validated(path, problem, offset, lines), ids)
         if not any_rows:
             raise InputFileError(path, "no data rows after the header (the batch is empty)")
@@ -271,9 +288,10 @@ def _load_json(path) -> Any:
         ) from None
 
 
-def _json_records(path) -> tuple[dict[str, list], int]:
+def _json_records(path, need_duration: bool = True) -> tuple[dict[str, list], int]:
     """Columns of a JSON segment file as lists, and the number of rows."""
     data = _load_json(path)
+    required = _required(need_duration)
     if isinstance(data, list):
         if not data:
             raise InputFileError(path, "the list of segments is empty (the batch is empty)")
@@ -284,6 +302,9 @@ def _json_records(path) -> tuple[dict[str, list], int]:
                     path, f"expected an object, got {type(record).__name__}", row=i + 1
                 )
             for name in FIELDS:
+                if name not in required:
+                    columns[name].append(1.0)
+                    continue
                 if name not in record:
                     raise InputFileError(path, "missing key", row=i + 1, column=name)
                 columns[name].append(record[name])
@@ -292,7 +313,7 @@ def _json_records(path) -> tuple[dict[str, list], int]:
             del columns[ID_COLUMN]
         return columns, len(data)
     if isinstance(data, dict):
-        missing = [name for name in FIELDS if name not in data]
+        missing = [name for name in required if name not in data]
         if missing:
             raise InputFileError(
                 path,
@@ -300,7 +321,7 @@ def _json_records(path) -> tuple[dict[str, list], int]:
                 "of column lists)",
                 column=missing[0],
             )
-        columns = {k: data[k] for k in (*FIELDS, ID_COLUMN) if k in data}
+        columns = {k: data[k] for k in (*required, ID_COLUMN) if k in data}
         for name, values in columns.items():
             if not isinstance(values, list):
                 raise InputFileError(path, "expected a list of values", column=name)
@@ -314,15 +335,17 @@ def _json_records(path) -> tuple[dict[str, list], int]:
                 )
         if n == 0:
             raise InputFileError(path, "the columns are empty (the batch is empty)")
+        if not need_duration:
+            columns["duration"] = [1.0] * n
         return columns, n
     raise InputFileError(
         path, f"expected a list of objects or an object of column lists, got {type(data).__name__}"
     )
 
 
-def _json_segment_chunks(path, chunk_size: int) -> Iterator[SegmentChunk]:
+def _json_segment_chunks(path, chunk_size: int, need_duration: bool) -> Iterator[SegmentChunk]:
     # The standard library has no streaming JSON parser: the file is read whole, then chunked.
-    columns, n = _json_records(path)
+    columns, n = _json_records(path, need_duration)
     for offset in range(0, n, chunk_size):
         stop = min(offset + chunk_size, n)
         problem = SegmentProblem(
@@ -341,6 +364,7 @@ def _json_segment_chunks(path, chunk_size: int) -> Iterator[SegmentChunk]:
             ids = list(columns[ID_COLUMN][offset:stop])
         else:
             ids = list(range(offset, stop))
+        problem = _without_duration(problem, need_duration)
         yield SegmentChunk(offset, _validated(path, problem, offset, None), ids)
 
 
@@ -348,7 +372,9 @@ def _json_segment_chunks(path, chunk_size: int) -> Iterator[SegmentChunk]:
 # Public readers and writers
 
 
-def iter_segment_chunks(path: str | os.PathLike, chunk_size: int) -> Iterator[SegmentChunk]:
+def iter_segment_chunks(
+    path: str | os.PathLike, chunk_size: int, *, need_duration: bool = True
+) -> Iterator[SegmentChunk]:
     """Reads a segment file in chunks of at most `chunk_size` rows, validating each chunk.
 
     CSV files are streamed (memory grows with `chunk_size`, not with the file); JSON files are
@@ -357,6 +383,8 @@ def iter_segment_chunks(path: str | os.PathLike, chunk_size: int) -> Iterator[Se
     Args:
       path: a .csv or .json segment file.
       chunk_size: rows per chunk, >= 1.
+      need_duration: False where durations are searched for (`minimum_duration`): the
+        duration column may be missing and reads as 1.
 
     Yields:
       `SegmentChunk(offset, problem, ids)` with float64 NumPy arrays of shape (n,), n <=
@@ -370,8 +398,8 @@ def iter_segment_chunks(path: str | os.PathLike, chunk_size: int) -> Iterator[Se
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     if _kind(path) == "csv":
-        return _csv_segment_chunks(path, int(chunk_size))
-    return _json_segment_chunks(path, int(chunk_size))
+        return _csv_segment_chunks(path, int(chunk_size), need_duration)
+    return _json_segment_chunks(path, int(chunk_size), need_duration)
 
 
 def read_segments(path: str | os.PathLike) -> tuple[SegmentProblem, list]:

@@ -202,7 +202,18 @@ def cmd_plan(args) -> int:
     total = 0
     wanted = set(args.rows or [])
     kept: dict[int, Any] = {}
-    for chunk in iter_segment_chunks(args.segments, args.chunk_size):
+    need_duration = not args.min_duration
+    if args.min_duration:
+        unused = [f"--{n.replace('_', '-')}" for n in ("num_particles", "num_iters", "method")
+                  if getattr(args, n, None) is not None]  # fmt: skip
+        if unused:
+            raise UserError(
+                f"--min-duration searches with the exact solver: {', '.join(unused)} "
+                "do not apply"
+            )
+        if args.objective not in (None, "peak_acceleration", "peak_jerk"):
+            raise UserError("--min-duration needs --objective peak_acceleration or peak_jerk")
+    for chunk in iter_segment_chunks(args.segments, args.chunk_size, need_duration=need_duration):
         try:
             # Also in the planner's dtype: a float64 value can overflow float32.
             check_segment_problem(chunk.problem)
@@ -222,9 +233,12 @@ def cmd_plan(args) -> int:
     num_feasible = 0
     worst = 0.0
     coeffs_kept: dict[int, np.ndarray] = {}
+    durations_kept: dict[int, float] = {}
     start = time.perf_counter()
     with PlanWriter(args.output) as writer:
-        for chunk in iter_segment_chunks(args.segments, args.chunk_size):
+        for chunk in iter_segment_chunks(
+            args.segments, args.chunk_size, need_duration=need_duration
+        ):
             n = len(chunk.ids)
             problem = chunk.problem
             if n < size:
@@ -233,10 +247,22 @@ def cmd_plan(args) -> int:
                 problem = SegmentProblem(*(np.concatenate([f, np.repeat(f[-1:], size - n)])
                                            for f in problem))  # fmt: skip
             try:
-                plan = jaxqpso.plan_segments(problem, key=key, index_offset=chunk.offset, **options)
+                if args.min_duration:
+                    found = jaxqpso.minimum_duration(problem, key=key, **options)
+                    plan = found.plan
+                else:
+                    plan = jaxqpso.plan_segments(
+                        problem, key=key, index_offset=chunk.offset, **options
+                    )
             except InvalidInputError as err:
                 raise _translate(args.segments, chunk.offset, err) from None
             fields = {name: np.asarray(getattr(plan, name))[:n] for name in PLAN_FIELDS}
+            if args.min_duration:
+                # The shortest certified duration; inf (written as inf or null) where none up
+                # to the search's bound was found.
+                fields = {"duration": np.asarray(found.duration)[:n], **fields}
+                for r in wanted & set(range(chunk.offset, chunk.offset + n)):
+                    durations_kept[r] = float(found.duration[r - chunk.offset])
             writer.write(chunk.ids, fields)
             num_feasible += int(fields["feasible"].sum())
             worst = max(worst, float(np.max(fields["max_violation"])))
@@ -246,8 +272,9 @@ def cmd_plan(args) -> int:
     progress.close()
     elapsed = time.perf_counter() - start
     dtype = "float64" if args.float64 else "float32"
+    what = "searched the shortest durations of" if args.min_duration else "planned"
     print(
-        f"planned {total} segments in {elapsed:.1f} s ({dtype}, including compilation): "
+        f"{what} {total} segments in {elapsed:.1f} s ({dtype}, including compilation): "
         f"{num_feasible} feasible, {total - num_feasible} infeasible"
         + (f" (largest relative violation {worst:.3g})" if num_feasible < total else "")
         + f"; wrote {args.output}"
@@ -255,7 +282,9 @@ def cmd_plan(args) -> int:
     if args.plot is not None:
         rows = args.rows or list(range(min(total, 4)))
         if not kept:
-            for chunk in iter_segment_chunks(args.segments, args.chunk_size):
+            for chunk in iter_segment_chunks(
+                args.segments, args.chunk_size, need_duration=need_duration
+            ):
                 n = len(chunk.ids)
                 for r in set(rows) & set(range(chunk.offset, chunk.offset + n)):
                     kept[r] = SegmentProblem(*(f[r - chunk.offset] for f in chunk.problem))
@@ -263,6 +292,12 @@ def cmd_plan(args) -> int:
                     break
             _, fields = _read_back(args.output)
             coeffs_kept = {r: fields["coeffs"][r] for r in rows}
+            if args.min_duration:
+                durations_kept = {r: float(fields["duration"][r]) for r in rows}
+        if args.min_duration:
+            # Drawn at the durations found; a row with none found has nothing to draw.
+            rows = [r for r in rows if np.isfinite(durations_kept[r])]
+            kept = {r: kept[r]._replace(duration=durations_kept[r]) for r in rows}
         _plot_segments(
             args.plot,
             [(f"row {r}", kept[r], [("jaxqpso", coeffs_kept[r])]) for r in rows],
@@ -695,6 +730,11 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument(
         "--fail-infeasible", action="store_true",
         help="exit with status 1 if any segment is infeasible",
+    )  # fmt: skip
+    plan.add_argument(
+        "--min-duration", action="store_true",
+        help="find each row's shortest certified duration (the duration column is ignored and "
+        "may be missing) and write it as `duration` with the plan at it; inf where none",
     )  # fmt: skip
     plan.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     _add_planner_arguments(plan)

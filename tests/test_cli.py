@@ -124,6 +124,35 @@ def test_plan_in_chunks_equals_one_call(one_call, env):
                                        err_msg=name)
 
 
+def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, env):
+    """--min-duration on a file without a duration column: Table 1 gets a duration at or
+    above ruckig's time-optimal 5.238 s whose written plan the independent check confirms; a
+    start at the velocity limit accelerating outwards gets inf and feasible=False. Options of
+    the swarm are refused with a message."""
+    names = [f for f in FIELDS if f != "duration"]
+    src = tmp_path / "nodur.csv"
+    src.write_text(
+        "id," + ",".join(names) + "\n"
+        "table1,100,300,-350,-800,-50,0,800,400,200\n"
+        "outwards,0,1,0.5,1,0,0,1,1,10\n"
+    )
+    out = tmp_path / "shortest.csv"
+    result = run(env, "plan", src, "-o", out, "--min-duration", "--degree", "6", "-q")
+    assert result.returncode == 0, result.stderr
+    assert "shortest durations of 2 segments" in result.stdout
+    ids, fields = read_plans(out)
+    assert ids == ["table1", "outwards"]
+    t = fields["duration"]
+    assert 5.238 <= t[0] < 5.238 * 1.2 and bool(fields["feasible"][0])
+    assert np.isinf(t[1]) and not fields["feasible"][1]
+    row = dict(p0=100.0, v0=300.0, a0=-350.0, p1=-800.0, v1=-50.0, a1=0.0, duration=float(t[0]),
+               vmax=800.0, amax=400.0, jmax=200.0)
+    check = reference.dense_check(row, fields["coeffs"][0])
+    assert check.max_violation <= 1e-5 and check.boundary_error < 1e-4, check
+    refused = run(env, "plan", src, "-o", out, "--min-duration", "--num-iters", "5")
+    assert refused.returncode == 2 and "--num-iters" in refused.stderr
+
+
 def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, env):
     missing = tmp_path / "missing.csv"
     missing.write_text("p0,v0,a0,p1,v1,a1,duration,vmax,jmax\n1,2,3,4,5,6,7,8,9\n")
