@@ -59,6 +59,7 @@ FACTORS = (1.0, 1.01, 1.02, 1.03, 1.05, 1.075, 1.1, 1.2, 1.3, 1.5, 1.75, 2.0, 2.
 DEGREE, SUBDIVISIONS = 8, 4  # the planner's defaults
 NUM_ITERS = 50  # swarm iterations of every variant (the planner's default is 20 when refined)
 COMPARE_DEGREES = (10, 3)
+DEGREE_SHORTEST = 10  # the default degree of plan_segments and minimum_duration
 NUM_SAMPLES = 1001
 NUM_INTERVALS = 1000
 DENSE_POINTS = 10001
@@ -173,6 +174,23 @@ def _references(duration):
     return rec
 
 
+def _shortest(key, dtype):
+    """The shortest certified duration of Table 1 per degree (`minimum_duration`)."""
+    from jaxqpso import SegmentProblem, minimum_duration
+
+    out = {}
+    for degree in sorted({8, DEGREE_SHORTEST, 12}):
+        problem = SegmentProblem(**{k: dtype(v) for k, v in TABLE1.items()}, duration=dtype(1))
+        res = minimum_duration(problem, key=key, degree=degree)
+        out[str(degree)] = {
+            "duration": float(res.duration),
+            "feasible": bool(res.plan.feasible),
+            "peak_acceleration": float(res.plan.peak_acceleration),
+            "planner_calls": res.steps,
+        }
+    return out
+
+
 def run(key_seed: int = 0, float32: bool = False) -> dict:
     from jaxqpso import reference
 
@@ -229,6 +247,9 @@ def run(key_seed: int = 0, float32: bool = False) -> dict:
         "device": f"{dev.platform}: {dev.device_kind}",
         "dtype": np.dtype(dtype).name,
         "cases": cases,
+        # The shortest duration in our model (minimum_duration, exact solver) against ruckig's
+        # jerk-limited time-optimal duration.
+        "shortest_duration": _shortest(jax.random.key(key_seed), dtype),
     }
 
 
@@ -369,6 +390,10 @@ def main():
 
 def summary(result):
     print(f"time-optimal duration {result['time_optimal_duration']:.4f}")
+    for degree, rec in result["shortest_duration"].items():
+        ratio = rec["duration"] / result["time_optimal_duration"]
+        print(f"shortest certified duration, degree {degree}: {rec['duration']:.4f} "
+              f"({ratio:.4f} x ruckig), peak |a| {rec['peak_acceleration']:.2f}")
     c0 = result["cases"][0][f"ours_{DEGREE}"]
     hist = np.asarray(c0["history"])
     reached = int(np.argmax(hist <= hist[-1] * (1 + 1e-3))) + 1
