@@ -25,6 +25,7 @@ from jaxqpso._path import PathPlan, plan_path, sample_path
 from jaxqpso._problem import SegmentProblem
 from jaxqpso._pso import PSOState, pso
 from jaxqpso._qpso import qpso
+from jaxqpso._retime import RetimedPath, retime_path
 from jaxqpso._segment import (
     SegmentPlan,
     default_num_iters,
@@ -62,6 +63,7 @@ __all__ = [
     "PSOState",
     "PathPlan",
     "PlanWriter",
+    "RetimedPath",
     "SegmentPlan",
     "SegmentProblem",
     "StewartPlatform",
@@ -95,6 +97,7 @@ __all__ = [
     "read_path",
     "read_plans",
     "read_segments",
+    "retime_path",
     "sample_path",
     "stewart_fk",
     "stewart_ik",

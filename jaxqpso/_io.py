@@ -630,7 +630,7 @@ def read_plans(path: str | os.PathLike) -> tuple[list, dict[str, np.ndarray]]:
 # Paths
 
 
-def read_path(path: str | os.PathLike) -> PathData:
+def read_path(path: str | os.PathLike, *, need_times: bool = True) -> PathData:
     """Reads a sampled multi-joint path from a CSV file.
 
     The file has a `t` column (strictly increasing times) and one column per joint; columns
@@ -641,6 +641,8 @@ def read_path(path: str | os.PathLike) -> PathData:
 
     Args:
       path: a .csv file.
+      need_times: False for a path to be retimed (`jaxqpso.retime_path`): the `t` column may
+        be missing, and then `times` is None.
 
     Returns:
       `PathData(times, positions, names, velocities, accelerations)` of float64 NumPy
@@ -657,7 +659,7 @@ def read_path(path: str | os.PathLike) -> PathData:
     if _kind(path) != "csv":
         raise InputFileError(path, "path files must be .csv")
     with _open(path) as handle:
-        table = _CsvTable(path, ("t",), handle)
+        table = _CsvTable(path, ("t",) if need_times else (), handle)
         chunks = list(table.chunks(1 << 62))
     header = [h for h in table.header if h]
     # v_/a_ columns of a joint are its known states; j_ (jerk) columns, as `write_samples`
@@ -682,7 +684,9 @@ def read_path(path: str | os.PathLike) -> PathData:
     def block(columns: list[str]) -> np.ndarray:
         return np.stack([table.column(c, rows, lines, 0) for c in columns], axis=1)
 
-    times = table.column("t", rows, lines, 0)
+    has_times = "t" in table.columns
+    # Without times (a path to retime) the sample index stands in for the check below.
+    times = table.column("t", rows, lines, 0) if has_times else np.arange(len(rows), dtype=float)
     positions = block(names)
     extra = {}
     for prefix, label in (("v_", "velocities"), ("a_", "accelerations")):
@@ -715,7 +719,8 @@ def read_path(path: str | os.PathLike) -> PathData:
             column=columns.get(err.field, [err.field])[j],
         ) from None
     return PathData(
-        checked.times, checked.positions, names, checked.velocities, checked.accelerations
+        checked.times if has_times else None, checked.positions, names, checked.velocities,
+        checked.accelerations,
     )
 
 

@@ -419,7 +419,8 @@ def cmd_path(args) -> int:
     from jaxqpso._io import read_path, write_plans, write_samples
     from jaxqpso._validate import InvalidInputError
 
-    data = read_path(args.path)
+    data = read_path(args.path, need_times=False)
+    retime = args.retime or data.times is None
     plan_path, sample_path = _path_planner()
     names = data.names
     limits = {}
@@ -432,20 +433,44 @@ def cmd_path(args) -> int:
                 f"got {value.shape[0]}"
             )
     start = time.perf_counter()
+    if retime:
+        unused = [f"--{n.replace('_', '-')}" for n in ("num_particles", "num_iters", "method")
+                  if getattr(args, n, None) is not None]  # fmt: skip
+        if unused:
+            raise UserError(f"retiming uses the exact solver: {', '.join(unused)} do not apply")
+        if data.velocities is not None or data.accelerations is not None:
+            raise UserError(
+                "a retimed path takes its via velocities and accelerations from the new times: "
+                "drop the v_/a_ columns or the --retime flag"
+            )
     try:
-        plan = plan_path(
-            data.times,
-            data.positions,
-            velocities=data.velocities,
-            accelerations=data.accelerations,
-            key=jax.random.key(args.seed),
-            **limits,
-            **_planner_options(args),
-        )
+        if retime:
+            import jaxqpso
+
+            degree = {k: v for k, v in _planner_options(args).items() if k == "degree"}
+            result = jaxqpso.retime_path(
+                data.positions, key=jax.random.key(args.seed), **limits, **degree
+            )
+            plan = result.plan
+            data = data._replace(times=np.asarray(plan.times))
+        else:
+            plan = plan_path(
+                data.times,
+                data.positions,
+                velocities=data.velocities,
+                accelerations=data.accelerations,
+                key=jax.random.key(args.seed),
+                **limits,
+                **_planner_options(args),
+            )
         jax.block_until_ready(plan)
     except InvalidInputError as err:
         if err.field in limits:
             raise UserError(f"--{err.field}: {err.reason}") from None
+        raise
+    except ValueError as err:
+        if retime:
+            raise UserError(str(err)) from None
         raise
     elapsed = time.perf_counter() - start
     num_segments, num_joints = np.shape(plan.feasible)
@@ -463,6 +488,8 @@ def cmd_path(args) -> int:
         value = np.asarray(getattr(plan, name))
         fields[name] = value.reshape(num_segments * num_joints, *value.shape[2:])
     write_plans(args.output, ids, fields)
+    if retime:
+        print(f"retimed the path: {float(data.times[-1] - data.times[0]):.6g} s from rest to rest")
     print(
         f"planned {num_segments} segments x {num_joints} joints in {elapsed:.1f} s (including "
         f"compilation): {int(feasible.sum())} of {feasible.size} feasible; wrote {args.output}"
@@ -757,6 +784,11 @@ def build_parser() -> argparse.ArgumentParser:
     path.add_argument("--amax", type=_limits, help="acceleration limit")
     path.add_argument("--jmax", type=_limits, help="jerk limit")
     path.add_argument("--rate", type=_positive_float, help="sampling rate in Hz for --samples")
+    path.add_argument(
+        "--retime", action="store_true",
+        help="choose the via times (from rest to rest, as fast as the limits allow) instead of "
+        "the t column; a file without a t column is always retimed",
+    )  # fmt: skip
     path.add_argument(
         "-s", "--samples", metavar="SAMPLES.csv", help="write the planned path sampled at --rate"
     )

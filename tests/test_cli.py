@@ -215,6 +215,33 @@ def test_path_plans_and_samples(tmp_path, env):
     np.testing.assert_allclose(samples.positions[::4], q, atol=1e-4)
 
 
+def test_path_without_times_is_retimed(tmp_path, env):
+    """A path file with positions only: retimed from rest to rest; the written segments
+    start at increasing times, are certified, and pass through the samples in order. v_
+    columns with --retime are refused with a message."""
+    s = np.linspace(0.0, 1.0, 5)
+    q = np.stack([np.sin(2 * s), s**2], axis=1)
+    path = tmp_path / "untimed.csv"
+    path.write_text(
+        "shoulder,elbow\n" + "".join(f"{a:.17g},{b:.17g}\n" for a, b in q)
+    )
+    result = run(env, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "1", "--amax", "2",
+                 "--jmax", "10", "--degree", "6")
+    assert result.returncode == 0, result.stderr
+    assert "retimed the path" in result.stdout
+    ids, fields = read_plans(tmp_path / "plan.csv")
+    assert len(ids) == 8 and np.all(fields["feasible"])
+    t0 = fields["t0"].reshape(4, 2)[:, 0]
+    assert t0[0] == 0 and np.all(np.diff(t0) > 0)
+    np.testing.assert_allclose(fields["p0"].reshape(4, 2), q[:-1], atol=1e-6)
+    np.testing.assert_allclose(fields["v0"].reshape(4, 2)[0], 0.0, atol=0)
+    timed = tmp_path / "timed.csv"
+    timed.write_text("t,q,v_q\n0,0,0\n1,1,0\n")
+    refused = run(env, "path", timed, "-o", tmp_path / "p.csv", "--retime", "--vmax", "1",
+                  "--amax", "1", "--jmax", "1")
+    assert refused.returncode == 2 and "v_/a_ columns" in refused.stderr
+
+
 def test_demo_writes_summary_plans_and_figure(tmp_path, env):
     result = run(env, "demo", "--out", tmp_path / "demo", "--parts", "table1", *FAST)
     assert result.returncode == 0, result.stderr

@@ -10,7 +10,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxqpso import SegmentProblem, duration_bounds, minimum_duration, plan_segments, reference
+from jaxqpso import (
+    SegmentProblem,
+    cubic_spline,
+    duration_bounds,
+    minimum_duration,
+    plan_path,
+    plan_segments,
+    reference,
+    retime_path,
+)
 
 KEY = jax.random.key(0)
 
@@ -173,3 +182,65 @@ def test_bad_problem_names_field_and_row_and_duration_is_not_needed():
     p = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, -1.0, 1.0, jnp.asarray([1.0, -2.0]), 10.0)
     with pytest.raises(ValueError, match=r"amax\[1\]"):
         minimum_duration(p, key=KEY)
+
+
+# --------------------------------------------------------------------------- retimed paths
+
+
+def _uniform_scale_total(q, limits, key):
+    """Shortest total time of the path with equal durations that plan_path certifies
+    (bisection on the common duration, 10 steps), the baseline a retiming must beat."""
+    lo, hi = 0.05, 20.0
+    for _ in range(10):
+        mid = np.sqrt(lo * hi)
+        times = jnp.asarray(np.arange(q.shape[0]) * mid, jnp.float32)
+        try:
+            plan = plan_path(times, jnp.asarray(q, jnp.float32), vmax=limits[0], amax=limits[1],
+                             jmax=limits[2], key=key, bc="clamped", end_velocities=(0.0, 0.0),
+                             solver="exact", tile=8)
+            ok = bool(np.all(plan.feasible))
+        except ValueError:  # a spline via state beyond a limit: too fast
+            ok = False
+        lo, hi = (lo, mid) if ok else (mid, hi)
+    return hi * (q.shape[0] - 1)
+
+
+def test_retimed_path_is_certified_consistent_and_faster_than_uniform_timing():
+    """A 2-joint path of 7 samples from rest to rest: increasing times from t0, every segment
+    certified (and within 1e-5 of the limits by the independent dense check), via states equal
+    to the clamped spline at the returned times, rest at both ends, and a total time no longer
+    than the best equal-duration timing of the same samples and no shorter than the distance
+    bound sum_k max_j |dp| / vmax."""
+    s = np.linspace(0.0, 1.0, 7)
+    q = np.stack([np.sin(3 * s), s**2 - 0.5 * s], axis=1)
+    limits = (1.0, 2.0, 10.0)
+    res = retime_path(q, vmax=limits[0], amax=limits[1], jmax=limits[2], key=KEY, t0=1.0, tile=8)
+    t = res.times
+    assert t[0] == 1.0 and np.all(np.diff(t) > 0)
+    plan = res.plan
+    assert np.all(plan.feasible) and res.candidates >= 1
+    probs = jax.tree_util.tree_map(np.asarray, plan.problems)
+    for k in range(6):
+        for j in range(2):
+            row = {f: float(getattr(probs, f)[k, j]) for f in reference.FIELDS}
+            check = reference.dense_check(row, np.asarray(plan.coeffs[k, j]), 2001)
+            assert check.max_violation <= 1e-5 and check.boundary_error <= 1e-4, (k, j, check)
+    spline = cubic_spline(jnp.asarray(t), jnp.asarray(q), bc="clamped", end_velocities=(0.0, 0.0))
+    np.testing.assert_allclose(probs.v0[1:], np.asarray(spline.velocities)[1:-1], atol=1e-5)
+    np.testing.assert_allclose(probs.a0[1:], np.asarray(spline.accelerations)[1:-1], atol=1e-4)
+    assert np.all(probs.v0[0] == 0) and np.all(probs.a0[0] == 0)
+    assert np.all(probs.v1[-1] == 0) and np.all(probs.a1[-1] == 0)
+    total = t[-1] - t[0]
+    assert total >= np.sum(np.max(np.abs(np.diff(q, axis=0)) / limits[0], axis=1))
+    assert total <= _uniform_scale_total(q, limits, KEY), total
+
+
+def test_retime_path_rejects_bad_input_by_name():
+    q = np.zeros((4, 2))
+    with pytest.raises(ValueError, match=r"amax\[1\]"):
+        retime_path(q, vmax=1.0, amax=[1.0, 0.0], jmax=1.0, key=KEY)
+    with pytest.raises(ValueError, match=r"positions\[2, 0\]"):
+        retime_path(np.where(np.arange(4)[:, None] == 2, np.nan, q), vmax=1.0, amax=1.0,
+                    jmax=1.0, key=KEY)
+    with pytest.raises(ValueError, match=r"start_state velocity\[0\]"):
+        retime_path(q, vmax=1.0, amax=1.0, jmax=1.0, key=KEY, start_state=(2.0, 0.0))
