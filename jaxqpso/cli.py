@@ -22,7 +22,12 @@ EXIT_INFEASIBLE = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
-PLAN_FIELDS = ("coeffs", "peak_acceleration", "feasible", "max_violation")
+# Per record: the certified peaks, feasibility, and each limit's relative excess (0 where it
+# holds; at least one is > 0 exactly where `feasible` is false), after the problem's fields.
+PLAN_FIELDS = (
+    "coeffs", "peak_velocity", "peak_acceleration", "peak_jerk", "feasible", "max_violation",
+    "velocity_violation", "acceleration_violation", "jerk_violation",
+)  # fmt: skip
 
 
 class UserError(Exception):
@@ -163,11 +168,28 @@ def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--float64", action="store_true", help="plan in float64 (default float32)")
 
 
+def cache_folder() -> str:
+    """Where the CLI keeps JAX's persistent compilation cache (XDG base directory rules):
+    `$XDG_CACHE_HOME/jaxqpso/jax`, else `~/.cache/jaxqpso/jax`."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxqpso", "jax")
+
+
 def _setup_jax(args) -> None:
     import jax
 
     if getattr(args, "float64", False):
         jax.config.update("jax_enable_x64", True)
+    # Compiled planners are kept between runs (a second run skips the compile), unless
+    # --no-cache or the user's own JAX_COMPILATION_CACHE_DIR says otherwise.
+    if not getattr(args, "no_cache", False) and not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        folder = cache_folder()
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError:
+            return  # an unwritable home: plan without the cache
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -194,7 +216,7 @@ def cmd_plan(args) -> int:
 
     import jaxqpso
     from jaxqpso._io import PlanWriter, iter_segment_chunks
-    from jaxqpso._problem import SegmentProblem
+    from jaxqpso._problem import FIELDS, SegmentProblem
     from jaxqpso._validate import InvalidInputError, check_segment_problem
 
     # Pass 1: read and validate the whole file before planning anything, so that a bad row
@@ -256,13 +278,15 @@ def cmd_plan(args) -> int:
                     )
             except InvalidInputError as err:
                 raise _translate(args.segments, chunk.offset, err) from None
-            fields = {name: np.asarray(getattr(plan, name))[:n] for name in PLAN_FIELDS}
+            # The problem itself, so that a record can be checked without the input file.
+            fields = {f: np.asarray(x)[:n] for f, x in zip(FIELDS, problem, strict=True)}
             if args.min_duration:
                 # The shortest certified duration; inf (written as inf or null) where none up
                 # to the search's bound was found.
-                fields = {"duration": np.asarray(found.duration)[:n], **fields}
+                fields["duration"] = np.asarray(found.duration)[:n]
                 for r in wanted & set(range(chunk.offset, chunk.offset + n)):
                     durations_kept[r] = float(found.duration[r - chunk.offset])
+            fields.update({name: np.asarray(getattr(plan, name))[:n] for name in PLAN_FIELDS})
             writer.write(chunk.ids, fields)
             num_feasible += int(fields["feasible"].sum())
             worst = max(worst, float(np.max(fields["max_violation"])))
@@ -732,6 +756,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--traceback", action="store_true", help="show the full traceback of errors"
     )
+    parser.add_argument(
+        "--no-cache", action="store_true",
+        help="do not keep compiled planners between runs (default: kept in "
+        "$XDG_CACHE_HOME/jaxqpso/jax or ~/.cache/jaxqpso/jax)",
+    )  # fmt: skip
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 

@@ -83,8 +83,15 @@ def test_plan_writes_plans_that_an_independent_check_confirms(one_call):
     assert "planned 10 segments" in result.stdout and "9 feasible, 1 infeasible" in result.stdout
     ids, fields = read_plans(folder / "one.json")
     assert ids == ["table1", "short"] + [f"m{i}" for i in range(1, 9)]
-    assert set(fields) == {"coeffs", "peak_acceleration", "feasible", "max_violation"}
+    assert set(fields) == set(FIELDS) | set(cli.PLAN_FIELDS)
     problem, _ = read_segments(src)
+    # Each record carries its problem (a plan file is a segment file again) and which limit
+    # it breaks: some per-limit violation is > 0 exactly where the row is infeasible.
+    for name in FIELDS:
+        np.testing.assert_allclose(fields[name], getattr(problem, name), rtol=1e-6)
+    per_limit = np.stack([fields[f"{k}_violation"] for k in ("velocity", "acceleration", "jerk")])
+    assert np.array_equal(per_limit.max(axis=0) > 0, ~fields["feasible"])
+    np.testing.assert_allclose(per_limit.max(axis=0), fields["max_violation"], rtol=1e-6)
     coeffs = fields["coeffs"]
     assert coeffs.shape == (10, 6)  # degree 5
     # Independent float64 NumPy check by dense evaluation (jaxqpso.reference).
@@ -151,6 +158,29 @@ def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, env):
     assert check.max_violation <= 1e-5 and check.boundary_error < 1e-4, check
     refused = run(env, "plan", src, "-o", out, "--min-duration", "--num-iters", "5")
     assert refused.returncode == 2 and "--num-iters" in refused.stderr
+
+
+def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
+    """Without JAX_COMPILATION_CACHE_DIR the CLI caches compiled programmes under
+    $XDG_CACHE_HOME/jaxqpso/jax; a second run gives the same plans; --no-cache writes nothing.
+    (The time a second run takes is measured in bench/cli_cache.py.)"""
+    src = tmp_path / "two.csv"
+    src.write_text("id," + HEADER + "\n" + f"a,{TABLE1}\n" + "b,0,0,0,1,0,0,2,2,3,10\n")
+    fresh = {k: v for k, v in env.items() if not k.startswith("JAX_PERSISTENT")}
+    fresh.pop("JAX_COMPILATION_CACHE_DIR")
+    fresh["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
+    first = run(fresh, "plan", src, "-o", tmp_path / "1.json", "-q", *FAST)
+    assert first.returncode == 0, first.stderr
+    folder = tmp_path / "xdg" / "jaxqpso" / "jax"
+    assert folder.is_dir() and any(folder.iterdir())
+    second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q", *FAST)
+    assert second.returncode == 0, second.stderr
+    assert read_plans(tmp_path / "1.json")[1]["coeffs"].tolist() == read_plans(
+        tmp_path / "2.json")[1]["coeffs"].tolist()
+    fresh["XDG_CACHE_HOME"] = str(tmp_path / "none")
+    off = run(fresh, "--no-cache", "plan", src, "-o", tmp_path / "3.json", "-q", *FAST)
+    assert off.returncode == 0, off.stderr
+    assert not (tmp_path / "none").exists()
 
 
 def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, env):
