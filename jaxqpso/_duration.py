@@ -201,6 +201,13 @@ def minimum_duration(
     ignored. The plans come from the exact solver (`plan_segments(..., solver="exact")`), which
     uses no randomness: `key` is accepted for the planner's signature and passed on.
 
+    It is a host-side driver (each step is a compiled `plan_segments` call on the rows still
+    searching): call it with concrete arrays, not inside `jax.jit`. Rows (or groups along
+    `axis`) are independent, so a batch too large for memory can be searched chunk by chunk
+    with the same `tile` and gives the same results. The rows still searching are gathered on
+    the host at each step and planned on the default device (a sharded batch is not planned
+    where it lies).
+
     Args:
       problems: SegmentProblem with any batch shape (*batch,); `duration` is ignored.
       key: a PRNG key (unused by the exact solver).
