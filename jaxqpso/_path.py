@@ -69,7 +69,7 @@ from jaxqpso._certificate import certify_any
 from jaxqpso._problem import SegmentProblem
 from jaxqpso._segment import plan_segments
 from jaxqpso._spline import cubic_spline
-from jaxqpso._validate import check_path, is_tracer
+from jaxqpso._validate import InvalidInputError, check_path, is_tracer
 
 
 class PathPlan(NamedTuple):
@@ -190,6 +190,54 @@ def via_states(
     return positions, velocities, accelerations
 
 
+class PathError(InvalidInputError):
+    """A via state of a path beyond a limit, in the path's terms.
+
+    Attributes (beside `InvalidInputError`'s): joint (index), sample (index), time (s),
+    source ("given" or "estimated by the cubic spline"), quantity ("velocity" or
+    "acceleration"), value (the offending |value|), limit ("vmax" or "amax") and limit_value.
+    """
+
+    def __init__(self, field, joint, sample, time, source, quantity, value, limit, limit_value,
+                 reason):  # fmt: skip
+        self.joint, self.sample, self.time, self.source = joint, sample, time, source
+        self.quantity, self.value = quantity, value
+        self.limit, self.limit_value = limit, limit_value
+        super().__init__(field, (sample, joint), reason, owner=None)
+
+
+def _in_path_terms(err, times, velocities_given, accelerations_given):
+    """An error of a segment's via state (SegmentProblem.v0[k, j], ...) as one of the path."""
+    if not isinstance(err.index, tuple) or len(err.index) != 2:
+        return err
+    if err.field not in ("v0", "v1", "a0", "a1"):
+        return err
+    k, j = err.index
+    sample = k + (1 if err.field.endswith("1") else 0)
+    velocity = err.field[0] == "v"
+    given = velocities_given if velocity else accelerations_given
+    # Accelerations come from the velocities' spline when only velocities are given.
+    source = "given" if given else "estimated by the cubic spline"
+    what = "velocity" if velocity else "acceleration"
+    limit = "vmax" if velocity else "amax"
+    t = float(times[sample])
+    # The segment check's reason reads "|v0| = 1.52 exceeds vmax = 1.5".
+    value = err.reason.split(" exceeds")[0].split("= ")[-1]
+    limit_value = err.reason.split("= ")[-1]
+    hint = (
+        f"raise joint {j}'s {limit}, or give this sample the {what} you want"
+        if given
+        else f"raise joint {j}'s {limit} or slow the path near t = {t:.6g} (longer times between "
+        "samples)"
+    )
+    return PathError(
+        "velocities" if velocity else "accelerations", j, sample, t, source, what, value, limit,
+        limit_value,
+        f"joint {j}, sample {sample} (t = {t:.6g}): the {what} {source}, |{what[0]}| = {value}, "
+        f"exceeds {limit} = {limit_value}: {hint}",
+    )  # fmt: skip
+
+
 def plan_path(
     times: jax.Array,
     positions: jax.Array,
@@ -246,6 +294,7 @@ def plan_path(
     )
     dtype = jnp.result_type(times, positions, jnp.float32)
     times, positions = times.astype(dtype), positions.astype(dtype)
+    velocities_given, accelerations_given = velocities is not None, accelerations is not None
     positions, velocities, accelerations = via_states(
         times,
         positions,
@@ -280,7 +329,10 @@ def plan_path(
     defaults = inspect.signature(plan_segments).parameters
     degree = options.get("degree", defaults["degree"].default)
     if tracking < 1:
-        segments = plan_segments(problems, key=key, **options)
+        try:
+            segments = plan_segments(problems, key=key, **options)
+        except InvalidInputError as err:
+            raise _in_path_terms(err, times, velocities_given, accelerations_given) from None
         coeffs = segments.coeffs
     if tracking > 0:
         if tracking_points < degree - 3:

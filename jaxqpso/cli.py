@@ -491,6 +491,24 @@ def cmd_path(args) -> int:
     except InvalidInputError as err:
         if err.field in limits:
             raise UserError(f"--{err.field}: {err.reason}") from None
+        from jaxqpso._path import PathError
+
+        if isinstance(err, PathError):
+            # In the file's terms: the joint's column and the sample's time, where the value
+            # came from, and what to do.
+            name = names[err.joint]
+            hint = (
+                f"raise --{err.limit} for {name} or slow the path near t = {err.time:.6g} "
+                "(longer times between samples)"
+                if err.source != "given"
+                else f"raise --{err.limit} for {name} or change that sample's "
+                f"{'v_' if err.quantity == 'velocity' else 'a_'}{name}"
+            )
+            raise UserError(
+                f"{args.path}, column {name}, t = {err.time:.6g}: the {err.quantity} "
+                f"{err.source}, |{err.quantity[0]}| = {err.value}, exceeds {err.limit} = "
+                f"{err.limit_value}; {hint}"
+            ) from None
         raise
     except ValueError as err:
         if retime:

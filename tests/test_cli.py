@@ -272,6 +272,20 @@ def test_path_without_times_is_retimed(tmp_path, env):
     assert refused.returncode == 2 and "v_/a_ columns" in refused.stderr
 
 
+def test_path_error_names_file_column_time_and_a_fix(tmp_path, env):
+    t = np.linspace(0.0, 1.0, 6)
+    path = tmp_path / "fast.csv"
+    path.write_text("t,shoulder,elbow\n" + "".join(
+        f"{a:.17g},{a:.17g},{np.sin(3 * a):.17g}\n" for a in t))
+    result = run(env, "path", path, "-o", tmp_path / "p.csv", "--vmax", "5,1.5", "--amax", "50",
+                 "--jmax", "500", *FAST)
+    assert result.returncode == 2
+    assert "fast.csv, column elbow, t = 0: the velocity estimated by the cubic spline" in (
+        result.stderr)
+    assert "raise --vmax for elbow or slow the path" in result.stderr
+    assert "SegmentProblem" not in result.stderr
+
+
 def test_demo_writes_summary_plans_and_figure(tmp_path, env):
     result = run(env, "demo", "--out", tmp_path / "demo", "--parts", "table1", *FAST)
     assert result.returncode == 0, result.stderr

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 from jaxqpso import SegmentProblem, evaluate
-from jaxqpso._path import certified_violation, plan_path, sample_path, tracking_fit, via_states
+from jaxqpso._path import (
+    PathError,
+    certified_violation,
+    plan_path,
+    sample_path,
+    tracking_fit,
+    via_states,
+)
 from jaxqpso._spline import cubic_spline
 from jaxqpso._stewart import (
     helix_limb_motion,
@@ -266,3 +273,19 @@ def test_bad_input(case):
         )
     with pytest.raises(ValueError, match=r"t\[1\]"):
         sample_path(plans[0.0], jnp.asarray([1.0, 10.5]))
+
+
+def test_spline_estimate_beyond_a_limit_is_reported_in_path_terms():
+    """A via velocity the spline estimates beyond vmax is reported by joint, sample and time,
+    says that the value is the spline's estimate, and what to do; not as a SegmentProblem
+    field the user never wrote."""
+    t = np.linspace(0.0, 1.0, 6)
+    q = np.stack([t, np.sin(3 * t)], axis=1)
+    with pytest.raises(PathError) as info:
+        plan_path(t, q, vmax=[5.0, 1.5], amax=50.0, jmax=500.0, key=jax.random.key(0),
+                  num_iters=3)
+    err = info.value
+    assert (err.joint, err.sample, err.time) == (1, 0, 0.0)
+    assert err.source == "estimated by the cubic spline" and err.quantity == "velocity"
+    assert float(err.value) > 1.5 and err.limit == "vmax"
+    assert "SegmentProblem" not in str(err) and "slow the path near t = 0" in str(err)
