@@ -20,7 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results"
+# JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`) redirects the results.
+RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 
 
 def main():

@@ -33,8 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).parent / "results"
-CACHE = RESULTS / "lp_cache"
+# JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`) redirects the results.
+RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
+# The LP optima depend only on the seed: their cache stays beside the committed results.
+CACHE = Path(__file__).parent / "results" / "lp_cache"
 DEGREE = 10
 MODES = ("exact", "swarm+exact", "swarm")
 

@@ -28,7 +28,8 @@ import sys
 import time
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results"
+# JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`) redirects the results.
+RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 
 
 def _problem(seed, count, dtype):

@@ -16,6 +16,7 @@ analogue of the paper's Figures 3-4, with the shifted and rotated cases added).
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -29,7 +30,10 @@ import numpy as np  # noqa: E402
 
 import jaxqpso  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parent / "results"
+# JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`) redirects the results.
+RESULTS = Path(
+    os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).resolve().parent / "results"
+)
 NUM_SEEDS = 20
 NUM_PARTICLES = 40
 NUM_ITERS = 1000

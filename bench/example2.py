@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import platform
 
@@ -47,7 +48,8 @@ import jax
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "bench" / "results"
+# JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`) redirects the results.
+RESULTS = pathlib.Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or ROOT / "bench" / "results")
 
 TABLE1 = dict(
     p0=100.0, v0=300.0, a0=-350.0, p1=-800.0, v1=-50.0, a1=0.0, vmax=800.0, amax=400.0, jmax=200.0

@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import inspect
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -40,7 +41,10 @@ import numpy as np  # noqa: E402
 
 import jaxqpso  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parent / "results"
+# JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`) redirects the results.
+RESULTS = Path(
+    os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).resolve().parent / "results"
+)
 LIMITS = {"vmax": 150.0, "amax": 300.0, "jmax": 800.0}
 DURATION = 10.0
 NUM_DENSE = 4001

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 from concurrent.futures import ProcessPoolExecutor
 
@@ -132,7 +133,8 @@ def main():
     parser.add_argument("--count", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", default="bench/results/reference_gaps.json")
+    results = os.environ.get("JAXQPSO_BENCH_RESULTS") or "bench/results"
+    parser.add_argument("--out", default=os.path.join(results, "reference_gaps.json"))
     parser.add_argument("--resummarise", action="store_true", help="reuse the records in --out")
     args = parser.parse_args()
 

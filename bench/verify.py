@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import time
 from pathlib import Path
@@ -239,6 +240,11 @@ def check_plans(fields: dict[str, np.ndarray], coeffs: np.ndarray) -> dict[str, 
 # --------------------------------------------------------------------------------------------
 
 
+def _results() -> Path:
+    """bench/results, or JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`)."""
+    return Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
+
+
 def plan_chunk(fields: dict[str, np.ndarray], key, index_offset: int, dtype):
     """Plan one chunk at the default settings; returns the plan as NumPy arrays."""
     import jax
@@ -343,7 +349,7 @@ def write(total, args, dtype_name, compile_s, plan_s, check_s, gen_s, start, com
         numpy_version=np.__version__,
         python=platform.python_version(),
     )
-    default = Path(__file__).parent / f"results/verify_{dtype_name}.json"
+    default = _results() / f"verify_{dtype_name}.json"
     out = Path(args.out) if args.out else default
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")
@@ -376,7 +382,7 @@ def main(argv=None):
     compile_s = None
     start = time.perf_counter()
     first = 0
-    default = Path(__file__).parent / f"results/verify_{dtype_name}.json"
+    default = _results() / f"verify_{dtype_name}.json"
     if args.resume and (Path(args.out) if args.out else default).exists():
         total = json.loads((Path(args.out) if args.out else default).read_text())
         same = (total["seed"], total["chunk"], total["dtype"]) == (

@@ -351,13 +351,52 @@ def test_user_errors_exit_2_without_planning(tmp_path, capsys):
 
 
 def test_bench_lists_the_suite(capsys):
+    """--list: one line per script with what it measures and a rough duration; every script
+    is described; an unknown name is refused."""
     assert cli.main(["bench", "--list"]) == 0
-    listed = capsys.readouterr().out.split()
+    lines = capsys.readouterr().out.splitlines()
     bench = os.path.join(os.path.dirname(os.path.dirname(cli.__file__)), "bench")
     scripts = sorted(f[:-3] for f in os.listdir(bench) if f.endswith(".py") and f[0] != "_")
-    assert listed == scripts and scripts
+    assert [line.split()[0] for line in lines] == scripts and scripts
+    assert set(cli.BENCHES) == set(scripts)
+    assert all("(about " in line and "min" in line for line in lines)
     assert cli.main(["bench", "--only", "no_such_bench"]) == 2
     assert "unknown benchmark(s) no_such_bench" in capsys.readouterr().err
+
+
+def test_bench_missing_extra_is_one_line(capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "toppra" else real(name, *a))
+    assert cli.main(["bench", "--only", "retime"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "needs toppra" in err and "jaxqpso[bench]" in err
+
+
+def test_bench_results_go_to_the_output_folder(tmp_path, monkeypatch):
+    """Benchmarks run with JAXQPSO_BENCH_RESULTS set to --out (the committed bench/results are
+    written only with --write-committed), and the scripts write where it says."""
+    import importlib.util
+    import subprocess as sp
+
+    calls = []
+    monkeypatch.setattr(sp, "call", lambda argv, env=None: calls.append((argv, env)) or 0)
+    assert cli.main(["bench", "--only", "numpy_iqpso", "--out", str(tmp_path / "out")]) == 0
+    assert calls[-1][1]["JAXQPSO_BENCH_RESULTS"] == str(tmp_path / "out")
+    assert (tmp_path / "out").is_dir()
+    monkeypatch.delenv("JAXQPSO_BENCH_RESULTS", raising=False)
+    assert cli.main(["bench", "--only", "numpy_iqpso", "--write-committed"]) == 0
+    assert "JAXQPSO_BENCH_RESULTS" not in calls[-1][1]
+    bench = os.path.join(os.path.dirname(os.path.dirname(cli.__file__)), "bench")
+    monkeypatch.setenv("JAXQPSO_BENCH_RESULTS", str(tmp_path / "elsewhere"))
+    for name in ("min_duration", "retime", "core_speed", "example2"):
+        path = os.path.join(bench, f"{name}.py")
+        spec = importlib.util.spec_from_file_location(f"_b_{name}", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        assert str(module.RESULTS) == str(tmp_path / "elsewhere"), name
 
 
 def test_progress_bar_on_a_terminal():
