@@ -526,8 +526,12 @@ def cmd_path(args) -> int:
     }
     for name in plan.problems._fields:
         fields[name] = np.asarray(getattr(plan.problems, name)).ravel()
+    # The per-limit peaks and violations of the path's segments: its own certificate.
+    import jaxqpso
+
+    cert = jaxqpso.certify(plan.problems, plan.coeffs)
     for name in PLAN_FIELDS:
-        value = np.asarray(getattr(plan, name))
+        value = np.asarray(getattr(plan, name) if name in plan._fields else getattr(cert, name))
         fields[name] = value.reshape(num_segments * num_joints, *value.shape[2:])
     write_plans(args.output, ids, fields)
     if retime:
