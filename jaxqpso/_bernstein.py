@@ -60,19 +60,27 @@ def derivative_matrix(n: int) -> np.ndarray:
 
 
 @functools.cache
-def boundary_matrix(n: int) -> np.ndarray:
-    """(4, n + 1) rows of the boundary conditions on a(0), a(T), v(T) and p(T)."""
+def boundary_matrix(n: int, jerk_ends: bool = False) -> np.ndarray:
+    """(4, n + 1) rows of the boundary conditions on a(0), a(T), v(T) and p(T).
+
+    With `jerk_ends`, two more rows (6, n + 1) fix the coefficients b_1 and b_(n-1), which with
+    b_0 and b_n set the boundary jerks: jerk(0) = n (b_1 - b_0) / T and
+    jerk(T) = n (b_n - b_(n-1)) / T.
+    """
     k = np.arange(n + 1)
-    rows = np.zeros((4, n + 1))
+    rows = np.zeros((6 if jerk_ends else 4, n + 1))
     rows[0, 0] = 1.0
     rows[1, n] = 1.0
     rows[2] = 1.0
     rows[3] = n + 1 - k
+    if jerk_ends:
+        rows[4, 1] = 1.0
+        rows[5, n - 1] = 1.0
     return rows
 
 
 @functools.cache
-def affine_parametrisation(n: int) -> tuple[np.ndarray, np.ndarray]:
+def affine_parametrisation(n: int, jerk_ends: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-norm particular-solution map and orthonormal null-space basis of the boundary rows.
 
     Returns:
@@ -84,9 +92,11 @@ def affine_parametrisation(n: int) -> tuple[np.ndarray, np.ndarray]:
     """
     if n < 3:
         raise ValueError(f"degree must be >= 3 (four boundary conditions), got {n}")
-    a = boundary_matrix(n)
+    if jerk_ends and n < 6:
+        raise ValueError(f"degree must be >= 6 with boundary jerks (six conditions), got {n}")
+    a = boundary_matrix(n, jerk_ends)
     _, s, vt = np.linalg.svd(a)
-    null = vt[4:].T.copy()
+    null = vt[a.shape[0] :].T.copy()
     pinv = np.linalg.pinv(a)
     return pinv, null
 

@@ -49,9 +49,13 @@ MARGIN = 1e-4  # relative shrink of the limits before the solve (module docstrin
 
 @kn.batch_minor
 def scaled_problem(
-    problems: SegmentProblem, degree: int, objective: str, tie_break: float, margin: float
+    problems: SegmentProblem, degree: int, objective: str, tie_break: float, margin: float,
+    jerks=None,
 ):
     """The normalised LP tile of flat (B,) problems (module docstring).
+
+    `jerks`: optional (j0, j1), each (B,): boundary jerks fixed as two more equality rows
+    (`_bernstein.boundary_matrix(n, jerk_ends=True)`).
 
     Returns:
       (prob, bp, scale): `_exchange.Problem` (batch-minor), the particular solution b_p
@@ -66,6 +70,8 @@ def scaled_problem(
         jnp.maximum(jnp.abs(p.a0), jnp.abs(p.a1)),
         jnp.maximum(jnp.abs(p.v1 - p.v0) / t, jnp.abs(dp) / (t * t)),
     )
+    if jerks is not None:
+        scale = jnp.maximum(scale, jnp.maximum(jnp.abs(jerks[0]), jnp.abs(jerks[1])) * t / n)
     scale = jnp.maximum(scale, p.amax * jnp.asarray(1e-6, dtype))
     # Boundary conditions in normalised units (rows of `_bernstein.boundary_matrix`).
     rhs = jnp.stack([
@@ -73,8 +79,11 @@ def scaled_problem(
         p.a1 / scale,
         (n + 1) * (p.v1 - p.v0) / (t * scale),
         (n + 1) * (n + 2) * dp / (t * t * scale),
-    ])
-    pinv, _ = bz.affine_parametrisation(n)
+    ] + ([] if jerks is None else [
+        (p.a0 + jerks[0] * t / n) / scale,
+        (p.a1 - jerks[1] * t / n) / scale,
+    ]))  # fmt: skip
+    pinv, _ = bz.affine_parametrisation(n, jerks is not None)
     bp = kn.cmv(pinv, rhs)  # (n + 1, B)
     maps = bz.family_maps(n)
     coef = jnp.stack([kn.cmv(maps[f], bp) for f in range(3)])  # (3, n + 2, B)
@@ -85,7 +94,12 @@ def scaled_problem(
     vmax = jnp.maximum(p.vmax * shrink, jnp.maximum(jnp.abs(p.v0), jnp.abs(p.v1)))
     amax = jnp.maximum(p.amax * shrink, jnp.maximum(jnp.abs(p.a0), jnp.abs(p.a1)))
     vel_limit = jnp.minimum(vmax, p.vmax) / (scale * t)
-    jerk_limit = p.jmax * t / scale * shrink
+    jmax = p.jmax * shrink
+    if jerks is not None:
+        # As for the boundary states: the margin never shrinks jmax below a given end jerk.
+        jmax = jnp.minimum(jnp.maximum(jmax, jnp.maximum(jnp.abs(jerks[0]), jnp.abs(jerks[1]))),
+                           p.jmax)  # fmt: skip
+    jerk_limit = jmax * t / scale
     acc_limit = jnp.minimum(amax, p.amax) / scale
     one = jnp.ones_like(t)
     primary = objective == "peak_acceleration"
@@ -99,19 +113,20 @@ def scaled_problem(
     return prob, bp, scale
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
 @kn.batch_minor
-def _solve_x(degree: int, grid: int, settings: ex.ExchangeSettings, prob: ex.Problem):
+def _solve_x(degree: int, grid: int, jerk_ends: bool, settings: ex.ExchangeSettings,
+             prob: ex.Problem):  # fmt: skip
     """x (k, B) of the exact solve (see the module docstring for its derivative)."""
-    return ex.solve(ex.layout(degree, grid), prob, settings).x
+    return ex.solve(ex.layout(degree, grid, jerk_ends), prob, settings).x
 
 
 @_solve_x.defjvp
 @kn.batch_minor
-def _solve_x_jvp(degree, grid, settings, primals, tangents):
+def _solve_x_jvp(degree, grid, jerk_ends, settings, primals, tangents):
     (prob,) = primals
     (prob_dot,) = tangents
-    lay = ex.layout(degree, grid)
+    lay = ex.layout(degree, grid, jerk_ends)
     sol = ex.solve(lay, prob, settings)
     x = sol.x
     pts = jax.lax.stop_gradient(sol.points)
@@ -134,13 +149,21 @@ def exact_coeffs(
     tie_break: float,
     margin: float,
     settings: ex.ExchangeSettings,
+    jerks=None,
 ) -> jax.Array:
-    """(B, n + 1) acceleration coefficients (physical units) of the exact solve of (B,) problems."""
+    """(B, n + 1) acceleration coefficients (physical units) of the exact solve of (B,) problems.
+
+    `jerks`: optional (j0, j1) boundary jerks, each (B,), met exactly (degree >= 6)."""
     n = degree
-    prob, bp, scale = scaled_problem(problems, n, objective, tie_break, margin)
-    x = _solve_x(n, settings.grid, settings, prob)
-    _, null = bz.affine_parametrisation(n)
-    b = bp + kn.cmv(null, x[: n - 3])
+    prob, bp, scale = scaled_problem(problems, n, objective, tie_break, margin, jerks)
+    x = _solve_x(n, settings.grid, jerks is not None, settings, prob)
+    _, null = bz.affine_parametrisation(n, jerks is not None)
+    b = bp + kn.cmv(null, x[: null.shape[1]])
     coeffs = (b * scale[None]).T
-    # The boundary accelerations are coefficients themselves: make them exact.
-    return coeffs.at[:, 0].set(problems.a0).at[:, -1].set(problems.a1)
+    # The boundary accelerations (and jerks) are coefficients themselves: make them exact.
+    coeffs = coeffs.at[:, 0].set(problems.a0).at[:, -1].set(problems.a1)
+    if jerks is not None:
+        t = problems.duration
+        coeffs = coeffs.at[:, 1].set(problems.a0 + jerks[0] * t / n)
+        coeffs = coeffs.at[:, -2].set(problems.a1 - jerks[1] * t / n)
+    return coeffs

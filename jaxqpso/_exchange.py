@@ -121,12 +121,13 @@ def _start_rows(lay_qc, m, d, fam, tau, sgn) -> np.ndarray:
 
 
 @functools.cache
-def layout(degree: int, grid: int) -> Layout:
-    """The constant maps of the exact solver for a degree and a grid size."""
+def layout(degree: int, grid: int, jerk_ends: bool = False) -> Layout:
+    """The constant maps of the exact solver for a degree and a grid size (with `jerk_ends`,
+    the boundary jerks are fixed too: two fewer free coefficients)."""
     n = degree
     m = n + 1
-    _, null = bz.affine_parametrisation(n)
-    d = n - 3
+    _, null = bz.affine_parametrisation(n, jerk_ends)
+    d = null.shape[1]
     qc = bz.family_maps(n) @ null
     tau = chebyshev_points(grid)
     bg = bz.basis_matrix(m, tau)

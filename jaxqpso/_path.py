@@ -253,6 +253,7 @@ def plan_path(
     target: Callable[[jax.Array], jax.Array] | None = None,
     tracking: float = 0.0,
     tracking_points: int = 16,
+    jerk_continuous: bool = False,
     **options,
 ) -> PathPlan:
     """Plan all K x J segments of a sampled path in one `plan_segments` call.
@@ -273,6 +274,10 @@ def plan_path(
       tracking: blend weight w in [0, 1] between the minimum-peak plan (0, the paper's
         objective) and the least-squares fit to `target` (1); needs `target` when > 0.
       tracking_points: interior tracking times per segment (static), >= degree - 3.
+      jerk_continuous: make the path C3: each via gets one jerk, met by both segments
+        (`plan_segments(boundary_jerk=...)`, exact solver, degree >= 6). The via jerk is the
+        mean of the spline's jerks on the two sides (one side at the ends), clipped to +-jmax.
+        Not with tracking > 0 (the fit does not keep the end jerks).
       **options: passed to `jaxqpso.plan_segments` (degree, objective, num_particles,
         num_iters, subdivisions, ...).
 
@@ -328,9 +333,21 @@ def plan_path(
         raise ValueError("tracking > 0 needs target, a function t -> target positions (N, J)")
     defaults = inspect.signature(plan_segments).parameters
     degree = options.get("degree", defaults["degree"].default)
+    extra = {}
+    if jerk_continuous:
+        if tracking > 0:
+            raise ValueError("jerk_continuous=True cannot be combined with tracking > 0")
+        # The spline's jerk is constant on each segment; each via takes the mean of its two
+        # sides, so both segments meeting there start and end with the same jerk.
+        side = jnp.diff(accelerations, axis=0) / jnp.diff(times)[:, None]  # (K, J)
+        via = jnp.concatenate([side[:1], 0.5 * (side[:-1] + side[1:]), side[-1:]], axis=0)
+        jlim = limit(checked.jmax)
+        via = jnp.clip(via, -jlim[:1].repeat(num_segments + 1, 0), jlim[:1].repeat(
+            num_segments + 1, 0))
+        extra = dict(boundary_jerk=(via[:-1], via[1:]), solver=options.pop("solver", "exact"))
     if tracking < 1:
         try:
-            segments = plan_segments(problems, key=key, **options)
+            segments = plan_segments(problems, key=key, **options, **extra)
         except InvalidInputError as err:
             raise _in_path_terms(err, times, velocities_given, accelerations_given) from None
         coeffs = segments.coeffs

@@ -299,8 +299,12 @@ def _plan_tile(
     margin: float,
     exact: ExchangeSettings,
     options: tuple,
+    jerk_ends: bool = False,
 ) -> SegmentPlan:
-    """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules."""
+    """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules.
+
+    With `jerk_ends` the per-segment data is {"j0": (B,), "j1": (B,)}: the boundary jerks the
+    exact solve meets (`plan_segments(boundary_jerk=...)`)."""
     dtype = problems.duration.dtype
     valid = _valid_rows(problems)
     safe = _benign(problems, valid)
@@ -317,8 +321,13 @@ def _plan_tile(
         history = jnp.zeros((batch, 0), dtype)
         history_v = jnp.zeros((batch, 0), dtype)
     if solver in ("exact", "swarm+exact"):
+        jerks = None
+        if jerk_ends:
+            # Invalid rows plan a benign problem; their end jerks become 0 with it.
+            jerks = tuple(jnp.where(valid, objective_data[k], 0.0) for k in ("j0", "j1"))
+            objective_data = None
         plans.append(exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
-                                  margin=margin, settings=exact))
+                                  margin=margin, settings=exact, jerks=jerks))
     # One certificate call for every candidate (side by side on the batch axis).
     count = len(plans)
     both = SegmentProblem(*(jnp.concatenate([f] * count) for f in safe))
@@ -360,6 +369,7 @@ _STATIC = (
     "margin",
     "exact",
     "options",
+    "jerk_ends",
 )
 
 
@@ -575,6 +585,7 @@ def plan_segments(
     objective_data: Any = None,
     check: bool = True,
     tile: int | None = None,
+    boundary_jerk: Any = None,
     **options,
 ) -> SegmentPlan:
     """Plan a batch of segments in one compiled call (paper, Eq. 36-44).
@@ -613,6 +624,11 @@ def plan_segments(
       index_offset: index of the first segment, for chunked planning.
       objective_data: optional pytree with leading axes (*batch,) passed to a callable objective.
       check: validate concrete inputs first (`ValueError` naming field and index).
+      boundary_jerk: optional (j0, j1), each broadcast to (*batch,): the jerk at t = 0 and
+        t = T, met exactly (for jerk-continuous paths, `plan_path(jerk_continuous=True)`). It
+        needs the exact solver (`solver="exact"`, the default when given) and degree >= 6;
+        None (default) leaves the end jerks free. All rows of a call have them or none: the
+        two conditions remove two free coefficients, a different compiled programme.
       tile: segments per compiled tile (static); None picks `default_tile(batch)`. The batch is
         padded to whole tiles and planned tile after tile. Within one tile size plans are
         bitwise the same in any batch size, chunking (`plan_segments_chunked`) or sharding;
@@ -636,7 +652,14 @@ def plan_segments(
     (True, 350)
     """
     if solver is None:
-        solver = default_solver(objective)
+        solver = "exact" if boundary_jerk is not None else default_solver(objective)
+    if boundary_jerk is not None:
+        if solver != "exact":
+            raise ValueError(f"boundary_jerk needs solver='exact', got solver={solver!r}")
+        if objective_data is not None:
+            raise ValueError("boundary_jerk and objective_data cannot be combined")
+        if degree < 6:
+            raise ValueError(f"boundary_jerk needs degree >= 6, got {degree}")
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if "exact" in solver and not _is_peak(objective):
@@ -667,6 +690,8 @@ def plan_segments(
         problems = check_segment_problem(problems)
     problems = SegmentProblem(*problems).broadcast()
     batch = problems.batch_shape
+    if boundary_jerk is not None:
+        objective_data = _boundary_jerk_data(boundary_jerk, problems, check)
     flat = SegmentProblem(*(f.reshape(-1) for f in problems))
     data = jax.tree_util.tree_map(
         lambda x: jnp.reshape(x, (-1,) + jnp.shape(x)[len(batch) :]), objective_data
@@ -685,12 +710,43 @@ def plan_segments(
         margin=float(margin),
         exact=exact,
         options=tuple(sorted(options.items())),
+        jerk_ends=boundary_jerk is not None,
     )
     if sharding is not None and len(batch) == 1:
         plan = _chunked.plan_sharded(flat, key, index_offset, data, sharding, tile=tile, **static)
     else:
         plan = plan_flat(flat, key, index_offset, data, tile=tile, **static)
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), plan)
+
+
+def _boundary_jerk_data(boundary_jerk, problems: SegmentProblem, check: bool) -> dict:
+    """{"j0", "j1"} of the batch's shape and dtype; checked (finite, within jmax) when concrete."""
+    try:
+        j0, j1 = boundary_jerk
+    except (TypeError, ValueError):
+        raise ValueError("boundary_jerk must be a pair (j0, j1)") from None
+    shape, dtype = problems.batch_shape, problems.duration.dtype
+    out = {}
+    for name, x in (("j0", j0), ("j1", j1)):
+        if np.shape(x) and jnp.broadcast_shapes(np.shape(x), shape) != shape:
+            raise ValueError(f"boundary_jerk {name}: shape {np.shape(x)} does not broadcast to "
+                             f"the batch {shape}")  # fmt: skip
+        x = jnp.broadcast_to(jnp.asarray(x, dtype), shape)
+        if check and not isinstance(x, jax.core.Tracer):
+            from jaxqpso._validate import InvalidInputError
+
+            host = np.asarray(x)
+            jmax = np.asarray(problems.jmax)
+            bad = ~np.isfinite(host) | (np.abs(host) > jmax * (1 + BOUNDARY_RTOL))
+            if bad.any():
+                i = tuple(int(k) for k in np.argwhere(bad)[0])
+                if np.isfinite(host[i]):
+                    reason = f"|{name}| = {host[i]:.9g} exceeds jmax = {jmax[i]:.9g}"
+                else:
+                    reason = f"{name} = {host[i]} is not finite"
+                raise InvalidInputError(name, i, reason, owner="boundary_jerk")
+        out[name] = x
+    return out
 
 
 def plan_flat(problems, key, index_offset, data, *, tile: int, **static) -> SegmentPlan:

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxqpso import SegmentProblem, evaluate
+from jaxqpso import SegmentProblem, evaluate, plan_segments
 from jaxqpso._path import (
     PathError,
     certified_violation,
@@ -289,3 +289,40 @@ def test_spline_estimate_beyond_a_limit_is_reported_in_path_terms():
     assert err.source == "estimated by the cubic spline" and err.quantity == "velocity"
     assert float(err.value) > 1.5 and err.limit == "vmax"
     assert "SegmentProblem" not in str(err) and "slow the path near t = 0" in str(err)
+
+
+def test_boundary_jerk_is_met_and_paths_can_be_c3(x64):
+    """plan_segments(boundary_jerk=(j0, j1)) meets both end jerks to rounding and its plans are
+    certified; plan_path(jerk_continuous=True) gives one jerk at every via from both sides
+    (C3, 1e-9 of the peak jerk), where the default C2 path jumps there; both paths certified.
+    A boundary jerk beyond jmax is refused by name and row."""
+    t = np.linspace(0.0, 2.0, 7)
+    q = np.stack([np.sin(2 * t), t**2 / 4], axis=1)
+    kw = dict(vmax=3.0, amax=6.0, jmax=40.0, key=jax.random.key(0), solver="exact", tile=8)
+    c2 = plan_path(t, q, **kw)
+    c3 = plan_path(t, q, jerk_continuous=True, **kw)
+    assert bool(jnp.all(c2.feasible)) and bool(jnp.all(c3.feasible))
+
+    def end_jerks(plan):
+        out = []
+        for k in range(len(t) - 1):
+            prob = jax.tree_util.tree_map(lambda x, k=k: x[k], plan.problems)
+            ends = np.tile([[0.0, float(t[k + 1] - t[k])]], (2, 1))
+            out.append(np.asarray(evaluate(prob, plan.coeffs[k], ends)[3]))
+        return np.asarray(out)  # (K, J, 2): jerk at the start and the end of each segment
+
+    j2, j3 = end_jerks(c2), end_jerks(c3)
+    peak = np.abs(j3).max()
+    assert np.abs(j3[1:, :, 0] - j3[:-1, :, 1]).max() <= 1e-9 * peak
+    assert np.abs(j2[1:, :, 0] - j2[:-1, :, 1]).max() > 0.05 * np.abs(j2).max()
+    # The same per segment: the requested end jerks, met exactly.
+    probs = c3.problems
+    j0 = 0.25 * probs.jmax
+    seg = plan_segments(probs, key=jax.random.key(0), boundary_jerk=(j0, -j0), tile=8)
+    got = end_jerks(c3._replace(coeffs=seg.coeffs))
+    np.testing.assert_allclose(got[..., 0], np.asarray(j0), rtol=1e-9)
+    np.testing.assert_allclose(got[..., 1], -np.asarray(j0), rtol=1e-9)
+    assert bool(jnp.all(seg.feasible))
+    too_big = (-j0).at[2, 1].set(2 * probs.jmax[2, 1])
+    with pytest.raises(ValueError, match=r"boundary_jerk.j1\[2, 1\]: \|j1\| = 80 exceeds"):
+        plan_segments(probs, key=jax.random.key(0), boundary_jerk=(j0, too_big), tile=8)
