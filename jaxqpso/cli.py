@@ -478,6 +478,11 @@ def cmd_path(args) -> int:
             plan = result.plan
             data = data._replace(times=np.asarray(plan.times))
         else:
+            options = _planner_options(args)
+            if args.jerk_continuous:
+                options.update(jerk_continuous=True, solver="exact")
+                for name in ("num_particles", "num_iters", "method"):
+                    options.pop(name, None)
             plan = plan_path(
                 data.times,
                 data.positions,
@@ -485,7 +490,7 @@ def cmd_path(args) -> int:
                 accelerations=data.accelerations,
                 key=jax.random.key(args.seed),
                 **limits,
-                **_planner_options(args),
+                **options,
             )
         jax.block_until_ready(plan)
     except InvalidInputError as err:
@@ -881,6 +886,10 @@ def build_parser() -> argparse.ArgumentParser:
     path.add_argument("--amax", type=_limits, help="acceleration limit")
     path.add_argument("--jmax", type=_limits, help="jerk limit")
     path.add_argument("--rate", type=_positive_float, help="sampling rate in Hz for --samples")
+    path.add_argument(
+        "--jerk-continuous", action="store_true",
+        help="make the path C3: one jerk at every via from both sides (exact solver, degree >= 6)",
+    )  # fmt: skip
     path.add_argument(
         "--retime", action="store_true",
         help="choose the via times (from rest to rest, as fast as the limits allow) instead of "

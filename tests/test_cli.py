@@ -286,6 +286,21 @@ def test_path_error_names_file_column_time_and_a_fix(tmp_path, env):
     assert "SegmentProblem" not in result.stderr
 
 
+def test_path_jerk_continuous(tmp_path, env):
+    """path --jerk-continuous: the written plans' jerk is equal on both sides of the via."""
+    path = tmp_path / "c3.csv"
+    path.write_text("t,q\n0,0\n1,0.5\n2,2\n")
+    result = run(env, "path", path, "-o", tmp_path / "p.json", "--vmax", "5", "--amax", "10",
+                 "--jmax", "50", "--degree", "6", "--jerk-continuous")
+    assert result.returncode == 0, result.stderr
+    problems, _ = read_segments(tmp_path / "p.json")
+    _, fields = read_plans(tmp_path / "p.json")
+    assert np.all(fields["feasible"])
+    ends = np.stack([np.zeros(2), problems.duration], axis=1)
+    jerk = np.asarray(jaxqpso.evaluate(problems, fields["coeffs"], ends)[3])
+    np.testing.assert_allclose(jerk[0, 1], jerk[1, 0], rtol=1e-4, atol=1e-4)
+
+
 def test_demo_writes_summary_plans_and_figure(tmp_path, env):
     result = run(env, "demo", "--out", tmp_path / "demo", "--parts", "table1", *FAST)
     assert result.returncode == 0, result.stderr
