@@ -102,12 +102,25 @@ def duration_bounds(problems: SegmentProblem) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _plan_at(flat: SegmentProblem, rows: np.ndarray, durations: np.ndarray, dtype, kw):
-    """Plans of the flat rows `rows` at `durations` (host arrays), feasibility and the plan."""
+    """Plans of the flat rows `rows` at `durations` (host arrays), feasibility and the plan.
+
+    With `kw["sharding"]` (the input's batch sharding) the rows are padded to a whole number of
+    shards and placed with it, so `plan_segments` plans each shard on its device."""
+    kw = dict(kw)
+    sharding = kw.pop("sharding", None)
     sub = SegmentProblem(*(np.asarray(f)[rows] for f in flat))._replace(
         duration=durations.astype(dtype)
     )
+    count = len(rows)
+    if sharding is not None:
+        shards = len(sharding.device_set)
+        size = -(-count // shards) * shards
+        sub = SegmentProblem(*(
+            jax.device_put(np.concatenate([f, np.repeat(f[-1:], size - count)]), sharding)
+            for f in sub
+        ))  # fmt: skip
     plan = plan_segments(sub, check=False, **kw)
-    plan = jax.tree_util.tree_map(np.asarray, jax.device_get(plan))
+    plan = jax.tree_util.tree_map(lambda x: np.asarray(x)[:count], jax.device_get(plan))
     return plan.feasible, plan
 
 
@@ -204,9 +217,10 @@ def minimum_duration(
     It is a host-side driver (each step is a compiled `plan_segments` call on the rows still
     searching): call it with concrete arrays, not inside `jax.jit`. Rows (or groups along
     `axis`) are independent, so a batch too large for memory can be searched chunk by chunk
-    with the same `tile` and gives the same results. The rows still searching are gathered on
-    the host at each step and planned on the default device (a sharded batch is not planned
-    where it lies).
+    with the same `tile` and gives the same results. A (B,) batch sharded over devices stays
+    so: at each step the rows still searching are placed with the same sharding (padded to
+    whole shards) and each device plans its shard; the results equal one device's bit for bit
+    (tests/test_sharding.py).
 
     Args:
       problems: SegmentProblem with any batch shape (*batch,); `duration` is ignored.
@@ -240,6 +254,9 @@ def minimum_duration(
     if not (math.isfinite(grid_ratio) and grid_ratio > 1.0):
         raise ValueError(f"grid_ratio must be > 1, got {grid_ratio}")
     problems = SegmentProblem(*problems)
+    from jaxqpso._chunked import batch_sharding
+
+    sharding = batch_sharding(problems)
     if check:
         from jaxqpso._validate import check_segment_problem
 
@@ -273,6 +290,7 @@ def minimum_duration(
         margin=margin,
         exact=exact,
         tile=default_tile(count) if tile is None else tile,
+        sharding=sharding,
     )
     units = np.arange(count).reshape(count, 1)
     good, store, steps = _search(

@@ -34,6 +34,18 @@ SCRIPT = textwrap.dedent(
     # Each device holds its own quarter of the plans.
     shards = sharded.coeffs.addressable_shards
     assert sorted(s.index[0].start for s in shards) == [0, 8, 16, 24]
+    # minimum_duration on the placed batch plans every step sharded: the same durations and
+    # plans as on one device.
+    from jaxqpso import _chunked, minimum_duration
+    calls = []
+    planned = _chunked.plan_sharded
+    _chunked.plan_sharded = lambda *a, **k: calls.append(1) or planned(*a, **k)
+    md_sharded = minimum_duration(placed, key=jax.random.key(2), tile=8)
+    assert len(calls) == md_sharded.steps, (len(calls), md_sharded.steps)
+    _chunked.plan_sharded = planned
+    md_single = minimum_duration(prob, key=jax.random.key(2), tile=8)
+    np.testing.assert_array_equal(md_sharded.duration, md_single.duration)
+    np.testing.assert_array_equal(md_sharded.plan.coeffs, md_single.plan.coeffs)
     print("OK")
     """
 )
