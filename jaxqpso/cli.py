@@ -733,6 +733,7 @@ def _bench_folder() -> str | None:
 # What each benchmark measures, roughly how long it takes on a 2-core CPU, and the modules it
 # needs beyond the runtime dependencies (the `bench` extra: pip install "jaxqpso[bench]").
 BENCHES = {
+    "c3_paths": ("what jerk continuity costs: C2 against C3 paths", "2 min", ()),
     "cli_cache": ("the CLI's compilation cache: first and second run of 20 rows", "1 min", ()),
     "core_quality": ("planner core against dense-grid LP optima and the continuous optimum",
                      "30 min (LP cache: 10 min)", ("scipy", "ruckig")),
