@@ -175,6 +175,14 @@ def cache_folder() -> str:
     return os.path.join(base, "jaxqpso", "jax")
 
 
+def _refuse_swarm_options(args, what: str) -> None:
+    """A mode that plans with the exact solver alone says so when swarm options are given."""
+    given = [f"--{n.replace('_', '-')}" for n in ("num_particles", "num_iters", "method")
+             if getattr(args, n, None) is not None]  # fmt: skip
+    if given:
+        raise UserError(f"{what} with the exact solver: {', '.join(given)} do not apply")
+
+
 def _setup_jax(args) -> None:
     import jax
 
@@ -226,13 +234,7 @@ def cmd_plan(args) -> int:
     kept: dict[int, Any] = {}
     need_duration = not args.min_duration
     if args.min_duration:
-        unused = [f"--{n.replace('_', '-')}" for n in ("num_particles", "num_iters", "method")
-                  if getattr(args, n, None) is not None]  # fmt: skip
-        if unused:
-            raise UserError(
-                f"--min-duration searches with the exact solver: {', '.join(unused)} "
-                "do not apply"
-            )
+        _refuse_swarm_options(args, "--min-duration searches")
         if args.objective not in (None, "peak_acceleration", "peak_jerk"):
             raise UserError("--min-duration needs --objective peak_acceleration or peak_jerk")
     for chunk in iter_segment_chunks(args.segments, args.chunk_size, need_duration=need_duration):
@@ -458,10 +460,7 @@ def cmd_path(args) -> int:
             )
     start = time.perf_counter()
     if retime:
-        unused = [f"--{n.replace('_', '-')}" for n in ("num_particles", "num_iters", "method")
-                  if getattr(args, n, None) is not None]  # fmt: skip
-        if unused:
-            raise UserError(f"retiming uses the exact solver: {', '.join(unused)} do not apply")
+        _refuse_swarm_options(args, "retiming plans")
         if data.velocities is not None or data.accelerations is not None:
             raise UserError(
                 "a retimed path takes its via velocities and accelerations from the new times: "
@@ -480,9 +479,8 @@ def cmd_path(args) -> int:
         else:
             options = _planner_options(args)
             if args.jerk_continuous:
+                _refuse_swarm_options(args, "--jerk-continuous plans")
                 options.update(jerk_continuous=True, solver="exact")
-                for name in ("num_particles", "num_iters", "method"):
-                    options.pop(name, None)
             plan = plan_path(
                 data.times,
                 data.positions,

@@ -435,3 +435,13 @@ def test_progress_bar_on_a_terminal():
     frames = stream.text.split("\r")
     assert "5/10 (50%)" in frames[1] and "10/10 (100%)" in frames[2]
     assert stream.text.endswith("\n")
+
+
+@pytest.mark.parametrize("flag", ["--retime", "--jerk-continuous"])
+def test_exact_only_path_modes_refuse_swarm_options(flag, tmp_path, capsys):
+    path = tmp_path / "p.csv"
+    path.write_text("t,q\n0,0\n1,1\n")
+    argv = ["path", str(path), "-o", str(tmp_path / "o.csv"), "--vmax", "1", "--amax", "1",
+            "--jmax", "1", flag, "--num-iters", "5"]
+    assert cli.main(argv) == 2
+    assert "with the exact solver: --num-iters do not apply" in capsys.readouterr().err
