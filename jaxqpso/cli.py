@@ -233,6 +233,8 @@ def cmd_plan(args) -> int:
     wanted = set(args.rows or [])
     kept: dict[int, Any] = {}
     need_duration = not args.min_duration
+    if args.suggest_duration and args.min_duration:
+        raise UserError("--suggest-duration and --min-duration do not go together")
     if args.min_duration:
         _refuse_swarm_options(args, "--min-duration searches")
         if args.objective not in (None, "peak_acceleration", "peak_jerk"):
@@ -289,6 +291,8 @@ def cmd_plan(args) -> int:
                 for r in wanted & set(range(chunk.offset, chunk.offset + n)):
                     durations_kept[r] = float(found.duration[r - chunk.offset])
             fields.update({name: np.asarray(getattr(plan, name))[:n] for name in PLAN_FIELDS})
+            if args.suggest_duration:
+                fields["suggested_duration"] = _suggested_durations(problem, fields, n, key, args)
             writer.write(chunk.ids, fields)
             num_feasible += int(fields["feasible"].sum())
             worst = max(worst, float(np.max(fields["max_violation"])))
@@ -331,6 +335,27 @@ def cmd_plan(args) -> int:
     if args.fail_infeasible and num_feasible < total:
         return EXIT_INFEASIBLE
     return EXIT_OK
+
+
+def _suggested_durations(problem, fields, n: int, key, args):
+    """Each infeasible row's shortest certified duration (`minimum_duration`, the exact solver
+    at the run's degree); NaN where the row is feasible, inf where no duration was found."""
+    import numpy as np
+
+    import jaxqpso
+    from jaxqpso._problem import SegmentProblem
+
+    out = np.full(n, np.nan)
+    rows = np.flatnonzero(~fields["feasible"])
+    if rows.size:
+        sub = SegmentProblem(*(np.asarray(f)[rows] for f in problem))
+        degree = {} if args.degree is None else {"degree": args.degree}
+        # One tile size for every chunk, so a row's suggestion does not depend on its neighbours.
+        found = jaxqpso.minimum_duration(
+            sub, key=key, tile=jaxqpso.default_tile(args.chunk_size), **degree
+        )
+        out[rows] = found.duration
+    return out
 
 
 def _read_back(path: str):
@@ -863,6 +888,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--min-duration", action="store_true",
         help="find each row's shortest certified duration (the duration column is ignored and "
         "may be missing) and write it as `duration` with the plan at it; inf where none",
+    )  # fmt: skip
+    plan.add_argument(
+        "--suggest-duration", action="store_true",
+        help="add `suggested_duration`: each infeasible row's shortest certified duration "
+        "(empty where the row is feasible, inf where none was found)",
     )  # fmt: skip
     plan.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     _add_planner_arguments(plan)

@@ -183,6 +183,23 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     assert not (tmp_path / "none").exists()
 
 
+def test_plan_suggests_durations_for_infeasible_rows(tmp_path, env):
+    """--suggest-duration: the too-short Table 1 row (T = 4) gets a suggested duration at or
+    above ruckig's 5.238 s at which the plan is certified; feasible rows get none (NaN)."""
+    src = tmp_path / "rows.csv"
+    src.write_text("id," + HEADER + "\n" + f"ok,{TABLE1}\n"
+                   + "short,100,300,-350,-800,-50,0,4,800,400,200\n")
+    out = tmp_path / "suggested.csv"
+    result = run(env, "plan", src, "-o", out, "--suggest-duration", "-q", *FAST)
+    assert result.returncode == 0, result.stderr
+    _, fields = read_plans(out)
+    assert bool(fields["feasible"][0]) and not fields["feasible"][1]
+    suggestion = fields["suggested_duration"]
+    assert np.isnan(suggestion[0]) and 5.238 <= suggestion[1] < 5.238 * 1.3
+    again = run(env, "plan", src, "-o", out, "--suggest-duration", "--min-duration")
+    assert again.returncode == 2 and "do not go together" in again.stderr
+
+
 def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, env):
     missing = tmp_path / "missing.csv"
     missing.write_text("p0,v0,a0,p1,v1,a1,duration,vmax,jmax\n1,2,3,4,5,6,7,8,9\n")
