@@ -217,10 +217,10 @@ def minimum_duration(
     It is a host-side driver (each step is a compiled `plan_segments` call on the rows still
     searching): call it with concrete arrays, not inside `jax.jit`. Rows (or groups along
     `axis`) are independent, so a batch too large for memory can be searched chunk by chunk
-    with the same `tile` and gives the same results. A (B,) batch sharded over devices stays
-    so: at each step the rows still searching are placed with the same sharding (padded to
-    whole shards) and each device plans its shard; the results equal one device's bit for bit
-    (tests/test_sharding.py).
+    with the same `tile` (no chunked driver or test of that exists yet). A (B,) batch sharded
+    over devices stays so: at each step the rows still searching are placed with the same
+    sharding (padded to whole shards) and each device plans its shard; the results equal one
+    device's bit for bit (tests/test_sharding.py).
 
     Args:
       problems: SegmentProblem with any batch shape (*batch,); `duration` is ignored.

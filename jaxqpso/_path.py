@@ -206,8 +206,9 @@ class PathError(InvalidInputError):
         super().__init__(field, (sample, joint), reason, owner=None)
 
 
-def _in_path_terms(err, times, velocities_given, accelerations_given):
-    """An error of a segment's via state (SegmentProblem.v0[k, j], ...) as one of the path."""
+def _in_path_terms(err, problems, times, velocities_given, accelerations_given):
+    """An error of a segment's via state (SegmentProblem.v0[k, j], ...) as one of the path; the
+    value and its limit are read from the segments themselves."""
     if not isinstance(err.index, tuple) or len(err.index) != 2:
         return err
     if err.field not in ("v0", "v1", "a0", "a1"):
@@ -221,9 +222,8 @@ def _in_path_terms(err, times, velocities_given, accelerations_given):
     what = "velocity" if velocity else "acceleration"
     limit = "vmax" if velocity else "amax"
     t = float(times[sample])
-    # The segment check's reason reads "|v0| = 1.52 exceeds vmax = 1.5".
-    value = err.reason.split(" exceeds")[0].split("= ")[-1]
-    limit_value = err.reason.split("= ")[-1]
+    value = f"{abs(float(getattr(problems, err.field)[k, j])):.9g}"
+    limit_value = f"{float(getattr(problems, limit)[k, j]):.9g}"
     hint = (
         f"raise joint {j}'s {limit}, or give this sample the {what} you want"
         if given
@@ -341,15 +341,16 @@ def plan_path(
         # sides, so both segments meeting there start and end with the same jerk.
         side = jnp.diff(accelerations, axis=0) / jnp.diff(times)[:, None]  # (K, J)
         via = jnp.concatenate([side[:1], 0.5 * (side[:-1] + side[1:]), side[-1:]], axis=0)
-        jlim = limit(checked.jmax)
-        via = jnp.clip(via, -jlim[:1].repeat(num_segments + 1, 0), jlim[:1].repeat(
-            num_segments + 1, 0))
+        jlim = jnp.broadcast_to(jnp.asarray(checked.jmax, dtype), (num_joints,))
+        via = jnp.clip(via, -jlim[None], jlim[None])
         extra = dict(boundary_jerk=(via[:-1], via[1:]), solver=options.pop("solver", "exact"))
     if tracking < 1:
         try:
             segments = plan_segments(problems, key=key, **options, **extra)
         except InvalidInputError as err:
-            raise _in_path_terms(err, times, velocities_given, accelerations_given) from None
+            raise _in_path_terms(
+                err, problems, times, velocities_given, accelerations_given
+            ) from None
         coeffs = segments.coeffs
     if tracking > 0:
         if tracking_points < degree - 3:

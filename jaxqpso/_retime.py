@@ -156,7 +156,7 @@ def retime_path(
     est = np.maximum.reduce([dp / vlim, 2 * np.sqrt(dp / alim), np.cbrt(32 * dp / jlim)]).max(1)
     est = np.maximum(est, 1e-3 * max(est.max(), 1e-12))
     durations = est.copy()
-    best, candidates = None, 0
+    best, best_plan, candidates = None, None, 0
     for _ in range(iterations):
         times = t0 + np.concatenate([[0.0], np.cumsum(durations)])
         vel, acc = _states(times, pos, start, end)
@@ -171,7 +171,7 @@ def retime_path(
         if bool(np.all(plan.feasible)):
             candidates += 1
             if best is None or times[-1] < best[-1]:
-                best = times
+                best, best_plan = times, plan
         short = minimum_duration(plan.problems, key=key, axis=1, **kw)
         target = np.asarray(short.duration[:, 0], np.float64)
         durations = np.where(
@@ -182,10 +182,13 @@ def retime_path(
         for _ in range(40):
             vel, acc = _states(times, pos, start, end)
             ok = np.all(np.abs(vel) <= vlim) and np.all(np.abs(acc) <= alim)
-            if ok and bool(np.all(_plan(times, pos, vel, acc, limits, key, dtype, **kw).feasible)):
-                break
+            if ok:
+                best_plan = _plan(times, pos, vel, acc, limits, key, dtype, **kw)
+                if bool(np.all(best_plan.feasible)):
+                    break
             times = t0 + (times - t0) * 1.2
-        best = times
-    vel, acc = _states(best, pos, start, end)
-    plan = _plan(best, pos, vel, acc, limits, key, dtype, **kw)
-    return RetimedPath(np.asarray(plan.times), plan, iterations, candidates)
+        if best_plan is None or not np.array_equal(np.asarray(best_plan.times), times):
+            vel, acc = _states(times, pos, start, end)
+            best_plan = _plan(times, pos, vel, acc, limits, key, dtype, **kw)
+    # The shortest candidate's plan is the one returned: it is not planned again.
+    return RetimedPath(np.asarray(best_plan.times), best_plan, iterations, candidates)
