@@ -45,6 +45,48 @@ def batch_sharding(problems: SegmentProblem) -> NamedSharding | None:
     return None
 
 
+def spans_processes(problems: SegmentProblem) -> bool:
+    """Whether some field is a global array with rows on devices of other processes."""
+    return any(
+        isinstance(f, jax.Array) and not isinstance(f, jax.core.Tracer)
+        and not f.is_fully_addressable
+        for f in problems
+    )  # fmt: skip
+
+
+def check_local_shards(problems: SegmentProblem) -> None:
+    """Validates a (B,) batch that spans processes (`jax.distributed`), each process its own rows.
+
+    Rows on other processes cannot be read here, so every process checks the rows its devices
+    hold (`check_segment_problem` on each distinct shard), and an error names the row's global
+    index. Every field must be a (B,) array with the batch's sharding, as
+    `jax.make_array_from_process_local_data` builds them.
+    """
+    from jaxqpso._validate import InvalidInputError, check_segment_problem
+
+    first = problems.duration
+    for name, f in zip(SegmentProblem._fields, problems, strict=True):
+        if not (isinstance(f, jax.Array) and f.shape == first.shape and f.ndim == 1
+                and f.sharding == first.sharding):  # fmt: skip
+            raise InvalidInputError(
+                name, None,
+                "a batch that spans processes needs every field as a (B,) jax.Array with one "
+                "sharding (build each with jax.make_array_from_process_local_data)",
+            )  # fmt: skip
+    seen: set[int] = set()
+    for i, shard in enumerate(first.addressable_shards):
+        start = shard.index[0].start or 0
+        if start in seen:
+            continue  # a replica of rows already checked
+        seen.add(start)
+        local = SegmentProblem(*(np.asarray(f.addressable_shards[i].data) for f in problems))
+        try:
+            check_segment_problem(local)
+        except InvalidInputError as err:
+            index = None if err.index is None else (err.index[0] + start, *err.index[1:])
+            raise InvalidInputError(err.field, index, err.reason) from None
+
+
 def plan_sharded(problems: SegmentProblem, key, index_offset, data, sharding, *, tile, **static):
     """Plan flat (B,) problems where they lie, shard by shard, into arrays of the same sharding.
 

@@ -684,7 +684,10 @@ def plan_segments(
     from jaxqpso import _chunked
 
     sharding = _chunked.batch_sharding(SegmentProblem(*problems))
-    if check:
+    if check and sharding is not None and _chunked.spans_processes(SegmentProblem(*problems)):
+        # A global batch over several processes: each process checks its own rows.
+        _chunked.check_local_shards(SegmentProblem(*problems))
+    elif check:
         from jaxqpso._validate import check_segment_problem
 
         problems = check_segment_problem(problems)

@@ -44,6 +44,17 @@ SCRIPT = textwrap.dedent(
     assert len(calls) == md_sharded.steps, (len(calls), md_sharded.steps)
     _chunked.plan_sharded = planned
     md_single = minimum_duration(prob, key=jax.random.key(2), tile=8)
+    # A batch that spans processes is checked shard by shard (tests/test_multihost.py); an
+    # error names the row's global index.
+    from jaxqpso._chunked import check_local_shards
+    from jaxqpso._validate import InvalidInputError
+    check_local_shards(placed)
+    bad = placed._replace(v0=jax.device_put(placed.v0.at[21].set(1e6), sharding))
+    try:
+        check_local_shards(bad)
+        raise AssertionError("a row beyond vmax was not refused")
+    except InvalidInputError as err:
+        assert str(err).startswith("SegmentProblem.v0[21]: |v0|"), err
     np.testing.assert_array_equal(md_sharded.duration, md_single.duration)
     np.testing.assert_array_equal(md_sharded.plan.coeffs, md_single.plan.coeffs)
     print("OK")
