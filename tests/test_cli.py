@@ -113,11 +113,16 @@ def test_plan_in_chunks_equals_one_call(one_call, env):
     # Chunks of 4: two full chunks and a padded one; CSV output; a figure of two rows.
     chunked = run(
         env, "plan", src, "-o", folder / "chunked.csv", "--seed", 3, "--chunk-size", 4,
-        "--plot", folder / "rows.png", "--rows", "0,2", *FAST,
+        "--plot", folder / "rows.svg", "--rows", "1,2", "--units", "rad", *FAST,
     )  # fmt: skip
     assert chunked.returncode == 0, chunked.stderr
     assert "planning |" in chunked.stderr  # the progress bar
-    assert (folder / "rows.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Rows are numbered from 1, as in error messages; the figure's text is searchable in SVG:
+    # ids and row numbers, units, limits, and the infeasible row marked with its limit.
+    svg = (folder / "rows.svg").read_text()
+    for text in ("table1 (row 1)", "short (row 2)", "infeasible: ", "velocity (rad/s)",
+                 "±vmax = 800", "time (s)"):
+        assert text in svg, text
     ids_one, one_fields = read_plans(folder / "one.json")
     ids_chunked, chunked_fields = read_plans(folder / "chunked.csv")
     assert ids_one == ids_chunked
@@ -253,7 +258,11 @@ def test_path_plans_and_samples(tmp_path, env):
     assert result.returncode == 0, result.stderr
     # One record per segment and joint, with its via states: a segment file again.
     problems, ids = read_segments(tmp_path / "plan.csv")
-    assert ids[:3] == ["0:shoulder", "0:elbow", "1:shoulder"] and len(ids) == 10
+    # Segments and joints are numbered from 1, as the CLI counts everywhere.
+    assert ids[:3] == ["1:shoulder", "1:elbow", "2:shoulder"] and len(ids) == 10
+    _, records = read_plans(tmp_path / "plan.csv")
+    assert records["segment"][:3].tolist() == [1, 1, 2]
+    assert records["joint"][:3].tolist() == [1, 2, 1]
     np.testing.assert_allclose(problems.p0.reshape(5, 2), q[:-1], rtol=1e-6, atol=1e-6)
     samples = jaxqpso._io.read_path(tmp_path / "samples.csv")
     np.testing.assert_allclose(samples.times, np.arange(21) / 10, atol=1e-6)
@@ -327,6 +336,7 @@ def test_demo_writes_summary_plans_and_figure(tmp_path, env):
     # The Table 1 plan meets its boundary accelerations exactly (they are coefficients).
     np.testing.assert_array_equal(fields["coeffs"][:, 0], -350.0)
     assert (tmp_path / "demo" / "table1.png").read_bytes()[:4] == b"\x89PNG"
+    assert "wrote " + str(tmp_path / "demo" / "table1.png") in result.stdout
 
 
 def test_module_help(env):
@@ -351,7 +361,8 @@ def test_help_on_every_command(command, capsys):
     "argv, message",
     [
         (["plan", "s.csv", "-o", "p.json", "--chunk-size", "0"], "expected a positive integer"),
-        (["plan", "s.csv", "-o", "p.json", "--rows", "a,b"], "comma-separated row indices"),
+        (["plan", "s.csv", "-o", "p.json", "--rows", "a,b"], "comma-separated row numbers"),
+        (["plan", "s.csv", "-o", "p.json", "--rows", "0"], "rows are numbered from 1"),
         (["plan", "s.csv"], "the following arguments are required: -o/--output"),
         (["path", "p.csv", "-o", "p.json", "--rate", "-1"], "expected a positive finite number"),
     ],
@@ -369,8 +380,8 @@ def test_user_errors_exit_2_without_planning(tmp_path, capsys):
     cases = [
         (["plan", src, "-o", tmp_path / "p.txt"], "unknown file type '.txt' for plans"),
         (["plan", src, "-o", tmp_path / "no" / "p.json"], "does not exist"),
-        (["plan", src, "-o", tmp_path / "p.json", "--plot", tmp_path / "f.png", "--rows", "1"],
-         "--rows 1 is out of range"),
+        (["plan", src, "-o", tmp_path / "p.json", "--plot", tmp_path / "f.png", "--rows", "2"],
+         "--rows 2 is out of range: "),
         (["path", src, "-o", tmp_path / "p.json", "-s", tmp_path / "s2.csv"], "needs --rate"),
         (["path", src, "-o", tmp_path / "p.json", "--vmax", "1"], "limits are needed: --amax"),
         (["plan", tmp_path / "absent.csv", "-o", tmp_path / "p.json"], "cannot open file"),
@@ -387,7 +398,7 @@ def test_bench_lists_the_suite(capsys):
     is described; an unknown name is refused."""
     assert cli.main(["bench", "--list"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    bench = os.path.join(os.path.dirname(os.path.dirname(cli.__file__)), "bench")
+    bench = cli.bench_folder()
     scripts = sorted(f[:-3] for f in os.listdir(bench) if f.endswith(".py") and f[0] != "_")
     assert [line.split()[0] for line in lines] == scripts and scripts
     assert set(cli.BENCHES) == set(scripts)
@@ -421,7 +432,7 @@ def test_bench_results_go_to_the_output_folder(tmp_path, monkeypatch):
     monkeypatch.delenv("JAXQPSO_BENCH_RESULTS", raising=False)
     assert cli.main(["bench", "--only", "numpy_iqpso", "--write-committed"]) == 0
     assert "JAXQPSO_BENCH_RESULTS" not in calls[-1][1]
-    bench = os.path.join(os.path.dirname(os.path.dirname(cli.__file__)), "bench")
+    bench = cli.bench_folder()
     monkeypatch.setenv("JAXQPSO_BENCH_RESULTS", str(tmp_path / "elsewhere"))
     for name in ("min_duration", "retime", "core_speed", "example2"):
         path = os.path.join(bench, f"{name}.py")

@@ -69,11 +69,11 @@ def test_csv_round_trip_any_column_order_extra_columns_and_ids(tmp_path):
     assert read_ids == ids
 
 
-def test_csv_without_id_column_gets_row_indices(tmp_path):
+def test_csv_without_id_column_gets_row_numbers(tmp_path):
     path = tmp_path / "s.csv"
     path.write_text(f"{HEADER}\n{TABLE1}\n{TABLE1}\n")
     problem, ids = read_segments(path)
-    assert ids == [0, 1]
+    assert ids == [1, 2]  # row numbers, counted from 1
     np.testing.assert_array_equal(problem.a0, [-350.0, -350.0])
 
 
@@ -91,7 +91,7 @@ def test_json_list_of_objects_and_object_of_columns(tmp_path):
     assert_problems_equal(a, problem)
     assert_problems_equal(b, problem)
     assert ids_a == [10, 11, 12, 13, 14]
-    assert ids_b == [0, 1, 2, 3, 4]
+    assert ids_b == [1, 2, 3, 4, 5]  # row numbers
 
 
 @pytest.mark.parametrize("suffix", ["csv", "json"])
