@@ -1,5 +1,8 @@
 """The Bernstein segment model in closed form (paper, Section 3, Eq. 36-44).
 
+Why one long file: the whole model algebra (closed forms, extrema, parametrisations) shares
+the convention below; split, each part would restate it.
+
 Convention (public and fixed): in normalised time tau = t / T, the acceleration is
 
     a(t) = sum_k coeffs[k] * C(n, k) * (1 - tau)**(n - k) * tau**k,      k = 0..n      (Eq. 44)

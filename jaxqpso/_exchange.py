@@ -1,5 +1,8 @@
 """The exact solver of the peak objectives: a batched dual simplex with continuous exchange.
 
+Why one long file: the grid stage, the exchange and the polish share one batch-minor state
+and its kernels; split apart, a pivot could not be read next to the rows it exchanges.
+
 With a peak objective the segment problem is a semi-infinite linear programme (rows built in
 `_rows`): minimise c . x over x = (z, s_a, s_j, sigma) subject to g(tau) . x <= h(tau) for
 every tau in [0, 1] and each of three families (acceleration, velocity, jerk), plus two scalar

@@ -1,5 +1,8 @@
 """Continuous-path (CP) planning: every segment of every joint of a sampled path in one call.
 
+Why one long file: path planning and its error reporting in the user's terms (joint,
+sample, time, source of the value) belong together.
+
 A CP task gives the joints' (or driving limbs') positions p_k at via times t_0 < ... < t_K,
 usually by inverse kinematics of a sampled end-effector motion (paper, Section 4.2). Each of the
 K x J segments is one `SegmentProblem` (paper, Eq. 36-41): joint j goes from the via state

@@ -1,5 +1,8 @@
 """Batched segment planning: the Bernstein model of Section 3, the exact LP and the swarm.
 
+Why one long file: it is the planner's front (arguments, pipeline, tile programmes), kept
+together so that the jit boundary and its static arguments are defined in one place.
+
 Each segment takes a joint from {p0, v0, a0} to {p1, v1, a1} in a given time with its
 acceleration a Bernstein polynomial of degree n (paper, Section 3). Its coefficients are
 b = b_p + N z (`_bernstein.affine_parametrisation`): b_p meets the four boundary conditions and

@@ -1,5 +1,8 @@
 """A 6-UPS Stewart-Gough platform with prismatic driving limbs, and a helical target motion.
 
+Why one long file: inverse and forward kinematics, limb rates and the helix share one
+geometry and its conventions, which are stated once below.
+
 The paper's Example 3 (Section 4.2, Figures 9-17) plans the driving limbs of a 4SPRR-SPR parallel
 robot whose geometry is not published. This module stands in a fully specified parallel robot with
 prismatic driving limbs, a 6-UPS Stewart-Gough platform, so that the pipeline target pose ->

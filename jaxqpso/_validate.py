@@ -1,5 +1,8 @@
 """Input validation on the host: bad input becomes a clear error before anything is compiled.
 
+Why one long file: every host-side check lives here, so that the wording and order of the
+error messages stay the same for the API and the CLI.
+
 Every check here works on concrete values with NumPy (no `jax.jit`, no device work). The errors
 name the field and, for batches, the first offending index, so that a user with a million rows
 can find the one that is wrong.

@@ -1,5 +1,8 @@
 """Reference solutions for one segment, in NumPy and SciPy (a test and benchmark extra).
 
+Why one long file: the oracle is kept whole and imports nothing from the planner, so that
+it can be audited as one unit against the paper.
+
 This module is the independent cross-check of the JAX planner. It re-derives the Bernstein model
 of the paper's Section 3 (Eq. 36-44) from scratch and solves it exactly, one segment at a time,
 with plain floats and NumPy arrays in and out:
