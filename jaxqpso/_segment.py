@@ -432,16 +432,24 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
         return _plan_flat_traced(problems, key, index_offset, objective_data, tile=tile, **static)
-    fn = _tile_cpu if jax.default_backend() == "cpu" else _tile_plain
+    cpu = jax.default_backend() == "cpu"
+    fn = _tile_cpu if cpu else _tile_plain
     batch = problems.duration.shape[0]
     parts = []
+    call = None
     for start in range(0, batch, tile):
         rows = slice(start, start + tile)
-        parts.append(fn(
+        args = (
             SegmentProblem(*(f[rows] for f in problems)), key,
             jnp.asarray(index_offset, jnp.uint32) + jnp.uint32(start),
-            jax.tree_util.tree_map(lambda x, r=rows: x[r], objective_data), tile=tile, **static,
-        ))
+            jax.tree_util.tree_map(lambda x, r=rows: x[r], objective_data),
+        )
+        if start == 0:
+            # A programme exported by an earlier process, where the CLI keeps them (_aot).
+            from jaxqpso import _aot
+
+            call = _aot.tile_call(_tile_impl, _CPU_OPTIONS if cpu else None, args, tile, static)
+        parts.append(fn(*args, tile=tile, **static) if call is None else call(*args))
     if len(parts) == 1:
         return parts[0]
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)

@@ -167,8 +167,9 @@ def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, env):
 
 def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     """Without JAX_COMPILATION_CACHE_DIR the CLI caches compiled programmes under
-    $XDG_CACHE_HOME/jaxqpso/jax; a second run gives the same plans; --no-cache writes nothing.
-    (The time a second run takes is measured in bench/cli_cache.py.)"""
+    $XDG_CACHE_HOME/jaxqpso/jax and traced ones (jax.export) under .../exported; a second run,
+    which loads both, writes the same bytes as the first and as a run with --no-cache, which
+    writes nothing. (The time a second run takes is measured in bench/cli_cache.py.)"""
     src = tmp_path / "two.csv"
     src.write_text("id," + HEADER + "\n" + f"a,{TABLE1}\n" + "b,0,0,0,1,0,0,2,2,3,10\n")
     fresh = {k: v for k, v in env.items() if not k.startswith("JAX_PERSISTENT")}
@@ -178,14 +179,16 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     assert first.returncode == 0, first.stderr
     folder = tmp_path / "xdg" / "jaxqpso" / "jax"
     assert folder.is_dir() and any(folder.iterdir())
+    exported = list((tmp_path / "xdg" / "jaxqpso" / "exported").glob("*.jax-exported"))
+    assert len(exported) == 1, exported  # one tile programme
     second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q", *FAST)
     assert second.returncode == 0, second.stderr
-    assert read_plans(tmp_path / "1.json")[1]["coeffs"].tolist() == read_plans(
-        tmp_path / "2.json")[1]["coeffs"].tolist()
+    assert (tmp_path / "2.json").read_bytes() == (tmp_path / "1.json").read_bytes()
     fresh["XDG_CACHE_HOME"] = str(tmp_path / "none")
     off = run(fresh, "--no-cache", "plan", src, "-o", tmp_path / "3.json", "-q", *FAST)
     assert off.returncode == 0, off.stderr
     assert not (tmp_path / "none").exists()
+    assert (tmp_path / "3.json").read_bytes() == (tmp_path / "1.json").read_bytes()
 
 
 def test_plan_suggests_durations_for_infeasible_rows(tmp_path, env):
@@ -473,3 +476,39 @@ def test_exact_only_path_modes_refuse_swarm_options(flag, tmp_path, capsys):
             "--jmax", "1", flag, "--num-iters", "5"]
     assert cli.main(argv) == 2
     assert "with the exact solver: --num-iters do not apply" in capsys.readouterr().err
+
+
+def test_ctrl_c_keeps_a_checkpoint_and_resume_finishes_the_same_file(tmp_path, env):
+    """A real Ctrl-C (SIGINT) once the first chunk's checkpoint exists: exit 130, no output
+    file, the partial file and its checkpoint kept, and a message saying how to go on; the same
+    command with --resume then writes the bytes of an uninterrupted run."""
+    import signal
+    import time
+
+    rng = np.random.default_rng(5)
+    rows = [f"r{i},{rng.uniform(-1, 1):.6f},0,0,{rng.uniform(-1, 1):.6f},0,0,2,2,3,10"
+            for i in range(200)]  # fmt: skip
+    src = tmp_path / "many.csv"
+    src.write_text(f"id,{HEADER}\n" + "\n".join(rows) + "\n")
+    args = ["plan", src, "--chunk-size", 2, "--seed", 1, "-q", *FAST]
+    full = run(env, *args, "-o", tmp_path / "full.csv")
+    assert full.returncode == 0, full.stderr
+    out = tmp_path / "out.csv"
+    checkpoint = tmp_path / "out.csv.checkpoint"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxqpso", *map(str, args), "-o", str(out)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 240
+    while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, (proc.returncode, stderr)
+    assert "interrupted after" in stdout and "--resume to continue" in stdout, stdout
+    assert not out.exists() and checkpoint.exists() and (tmp_path / "out.csv.partial").exists()
+    resumed = run(env, *args, "-o", out, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resumed after row" in resumed.stdout
+    assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
+    assert not checkpoint.exists()

@@ -105,3 +105,39 @@ def test_figure_has_units_limits_ids_and_infeasible_marks():
     assert worst in short
     assert max(panels[1].violations.values()) == 0 and easy_title == "easy (row 7)"
     plt.close(fig)
+
+
+def test_exported_tile_programmes_are_reused_and_rebuilt(tmp_path):
+    """With a folder set, a tile programme is exported once (one file), loaded from the file by
+    a later call (as a new process would), and gives the plans of the ordinary path bit for bit;
+    a file cut short is exported again. Custom objectives are not exported."""
+    pytest.importorskip("flatbuffers")
+    import jax
+
+    from jaxqpso import _aot, reference
+
+    rows = reference.random_problems(6, 8)
+    problems = jaxqpso.SegmentProblem(*(np.asarray(rows[f], np.float32) for f in FIELDS))
+    options = dict(key=jax.random.key(1), num_iters=4, num_particles=8, tile=8, solver="swarm")
+    plain = jaxqpso.plan_segments(problems, **options)
+    try:
+        _aot.use_folder(str(tmp_path))
+        _aot._LOADED.clear()
+        first = jaxqpso.plan_segments(problems, **options)
+        files = list(tmp_path.glob("*.jax-exported"))
+        assert len(files) == 1
+        _aot._LOADED.clear()  # as in a new process: read from the file
+        files[0].write_bytes(files[0].read_bytes())  # unchanged
+        loaded = jaxqpso.plan_segments(problems, **options)
+        _aot._LOADED.clear()
+        files[0].write_bytes(files[0].read_bytes()[:100])  # cut short
+        rebuilt = jaxqpso.plan_segments(problems, **options)
+        assert files[0].stat().st_size > 100
+        for plan in (first, loaded, rebuilt):
+            for name in plain._fields:
+                np.testing.assert_array_equal(getattr(plan, name), getattr(plain, name), name)
+        custom = jaxqpso.plan_segments(problems, objective=lambda c, p, d: (c**2).sum(), **options)
+        assert len(list(tmp_path.glob("*.jax-exported"))) == 1 and custom.coeffs.shape[0] == 8
+    finally:
+        _aot.use_folder(None)
+        _aot._LOADED.clear()

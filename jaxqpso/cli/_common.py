@@ -179,6 +179,11 @@ def cache_folder() -> str:
     return os.path.join(base, "jaxqpso", "jax")
 
 
+def exported_folder() -> str:
+    """Where the CLI keeps traced planners (`jax.export`): beside `cache_folder()`."""
+    return os.path.join(os.path.dirname(cache_folder()), "exported")
+
+
 def refuse_swarm_options(args, what: str) -> None:
     """A mode that plans with the exact solver alone says so when swarm options are given."""
     given = [f"--{n.replace('_', '-')}" for n in ("num_particles", "num_iters", "method")
@@ -192,7 +197,7 @@ def setup_jax(args) -> None:
 
     if getattr(args, "float64", False):
         jax.config.update("jax_enable_x64", True)
-    # Compiled planners are kept between runs (a second run skips the compile), unless
+    # Compiled and traced planners are kept between runs (a second run skips both), unless
     # --no-cache or the user's own JAX_COMPILATION_CACHE_DIR says otherwise.
     if not getattr(args, "no_cache", False) and not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         folder = cache_folder()
@@ -202,5 +207,9 @@ def setup_jax(args) -> None:
             return  # an unwritable home: plan without the cache
         jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        # Traced planners are kept too (jax.export), so a second run skips tracing as well.
+        from jaxqpso import _aot
+
+        _aot.use_folder(exported_folder())
 
 

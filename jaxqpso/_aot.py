@@ -1,0 +1,108 @@
+"""Tile programmes kept between processes as serialized StableHLO (`jax.export`).
+
+JAX's persistent compilation cache skips XLA's compile in a second process, but not tracing the
+planner in Python, which is most of what a second `jaxqpso plan` of a few rows spends. With a
+folder set (`use_folder`; the CLI sets `$XDG_CACHE_HOME/jaxqpso/exported` unless `--no-cache`),
+the first process that plans with a given configuration and tile shape exports the traced tile
+programme there; later processes load it (milliseconds) instead of tracing it, and the
+persistent cache then supplies the compiled executable. The loaded programme is the exported
+module of the same function, compiled with the same options, so plans are the same as without
+it (tested bit for bit by the CLI tests).
+
+A file is named by a hash of everything the programme depends on: the versions of jaxqpso, jax
+and jaxlib, the backend, the static configuration, and the shapes, dtypes and tree structure of
+the arguments. A file that cannot be read is exported again. Serialization needs the
+`flatbuffers` package (the `cli` extra); without it, or with a custom objective (a Python
+callable, which has no stable name), planning traces as usual.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+from collections.abc import Callable
+from functools import partial
+from typing import Any
+
+import jax
+
+_FOLDER: str | None = None
+_LOADED: dict[str, Callable] = {}
+_REGISTERED = False
+
+
+def use_folder(folder: str | None) -> None:
+    """Keep exported tile programmes in `folder` (created when needed); None turns it off."""
+    global _FOLDER
+    _FOLDER = folder if folder is None or available() else None
+
+
+def available() -> bool:
+    """Whether programmes can be serialized here (`jax.export` needs `flatbuffers`)."""
+    return importlib.util.find_spec("flatbuffers") is not None
+
+
+def _register() -> None:
+    global _REGISTERED
+    if _REGISTERED:
+        return
+    from jax import export
+
+    from jaxqpso._problem import SegmentProblem
+    from jaxqpso._segment import SegmentPlan
+
+    for cls in (SegmentProblem, SegmentPlan):
+        export.register_namedtuple_serialization(cls, serialized_name=f"jaxqpso.{cls.__name__}")
+    _REGISTERED = True
+
+
+def _name(args: tuple, tile: int, static: dict) -> str:
+    import jaxlib
+
+    from jaxqpso import __version__
+
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    avals = [(tuple(x.shape), str(x.dtype)) for x in leaves]
+    text = repr((
+        __version__, jax.__version__, jaxlib.__version__, jax.default_backend(), tile,
+        sorted(static.items()), avals, str(tree),
+    ))  # fmt: skip
+    return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+
+def tile_call(
+    impl: Callable, compiler_options: dict | None, args: tuple, tile: int, static: dict
+) -> Callable | None:
+    """A jitted call of the exported tile programme `impl(*args, tile=tile, **static)`, loaded
+    from the folder or exported into it; None where no folder is set or the configuration has
+    no stable name."""
+    if _FOLDER is None or any(callable(v) for v in static.values()):
+        return None
+    name = _name(args, tile, static)
+    if name in _LOADED:
+        return _LOADED[name]
+    from jax import export
+
+    _register()
+    path = os.path.join(_FOLDER, name + ".jax-exported")
+    exported: Any = None
+    try:
+        with open(path, "rb") as f:
+            exported = export.deserialize(bytearray(f.read()))
+    except Exception:  # missing, cut short or from an incompatible build: export again
+        exported = None
+    if exported is None:
+        fn = jax.jit(partial(impl, tile=tile, **static))
+        exported = export.export(fn)(*args)
+        try:
+            os.makedirs(_FOLDER, exist_ok=True)
+            tmp = f"{path}.{os.getpid()}.tmp"
+            with open(tmp, "wb") as f:
+                f.write(exported.serialize())
+            os.replace(tmp, path)
+        except OSError:
+            pass  # an unwritable cache: plan without keeping the programme
+    call = jax.jit(exported.call, compiler_options=compiler_options)
+    _LOADED[name] = call
+    return call
