@@ -2,7 +2,8 @@
 
 Each run is a fresh process (`python -m jaxqpso plan ... -q`) with XDG_CACHE_HOME in a new
 temporary folder and no JAX_COMPILATION_CACHE_DIR, at the default planner settings (float32).
-The first run compiles and fills the cache; the second reads the compiled planner from it.
+The first run compiles and fills the cache (compiled and traced planners); runs 2-6 read the
+compiled planner and the exported (traced) tile programme from it, and their median is reported.
 `--no-cache` is timed too (it compiles every time).
 
 Usage: python bench/cli_cache.py
@@ -47,7 +48,9 @@ def main():
                 raise SystemExit(out.stderr)
             return time.perf_counter() - start
 
-        first, second = timed(), timed()
+        first = timed()
+        again = sorted(timed() for _ in range(5))  # runs 2-6, all from the cache
+        second = again[2]
         no_cache = timed("--no-cache")
     import jax
 
@@ -59,6 +62,8 @@ def main():
         "dtype": "float32",
         "first_run_s": first,
         "second_run_s": second,
+        "second_run_note": "median of runs 2-6",
+        "runs_2_to_6_s": again,
         "no_cache_run_s": no_cache,
     }
     RESULTS.mkdir(exist_ok=True)
@@ -67,7 +72,8 @@ def main():
         f"# CLI compilation cache\n\n`{out['command']}`; {out['device']}; jax "
         f"{out['versions']['jax']}; float32, 20 rows, default settings, fresh XDG_CACHE_HOME.\n\n"
         f"| run | wall s |\n|---|---|\n| first (compiles, fills the cache) | {first:.1f} |\n"
-        f"| second (cache) | {second:.1f} |\n| --no-cache | {no_cache:.1f} |\n"
+        f"| second (cache; median of runs 2-6, range {again[0]:.2f}-{again[-1]:.2f}) | "
+        f"{second:.2f} |\n| --no-cache | {no_cache:.1f} |\n"
     )
     (RESULTS / "cli_cache.md").write_text(text)
     print(text)
