@@ -512,3 +512,28 @@ def test_ctrl_c_keeps_a_checkpoint_and_resume_finishes_the_same_file(tmp_path, e
     assert "resumed after row" in resumed.stdout
     assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
     assert not checkpoint.exists()
+
+
+def test_unreadable_files_exit_2_with_one_line(tmp_path, env):
+    """Representatives of what tests/test_fuzz.py drives in-process, in a real process: a
+    UTF-16 file, a semicolon-separated file, random bytes and JSON nested past the parser's
+    stack each exit 2 with one line naming the file and no traceback."""
+    files = {
+        "utf16.csv": f"{HEADER}\n{TABLE1}\n".encode("utf-16"),
+        "semicolons.csv": f"{HEADER}\n{TABLE1}\n".replace(",", ";").encode(),
+        "noise.csv": bytes(range(256)) * 3,
+        "deep.json": b"[" * 100_000,
+    }
+    expected = {
+        "utf16.csv": "is not UTF-8 text",
+        "semicolons.csv": "is the file separated by semicolons?",
+        "noise.csv": "is not UTF-8 text",
+        "deep.json": "nested too deeply",
+    }
+    for name, data in files.items():
+        path = tmp_path / name
+        path.write_bytes(data)
+        result = run(env, "plan", path, "-o", tmp_path / "out.json", "--check")
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2 and len(lines) == 1, (name, result.stderr)
+        assert lines[0].startswith(f"jaxqpso plan: error: {path}") and expected[name] in lines[0]
