@@ -29,6 +29,7 @@ import jax
 
 _FOLDER: str | None = None
 _LOADED: dict[str, Callable] = {}
+_UNEXPORTABLE: set[str] = set()
 _REGISTERED = False
 
 
@@ -82,6 +83,8 @@ def tile_call(
     name = _name(args, tile, static)
     if name in _LOADED:
         return _LOADED[name]
+    if name in _UNEXPORTABLE:
+        return None
     from jax import export
 
     _register()
@@ -94,15 +97,20 @@ def tile_call(
         exported = None
     if exported is None:
         fn = jax.jit(partial(impl, tile=tile, **static))
-        exported = export.export(fn)(*args)
+        try:
+            exported = export.export(fn)(*args)
+        except Exception:  # a configuration jax.export cannot serialize: trace as usual
+            _UNEXPORTABLE.add(name)
+            return None
         try:
             os.makedirs(_FOLDER, exist_ok=True)
             tmp = f"{path}.{os.getpid()}.tmp"
+            data = exported.serialize()
             with open(tmp, "wb") as f:
-                f.write(exported.serialize())
+                f.write(data)
             os.replace(tmp, path)
-        except OSError:
-            pass  # an unwritable cache: plan without keeping the programme
+        except Exception:  # an unwritable cache, or a tree jax.export cannot serialize
+            pass  # plan with the exported programme, without keeping it
     call = jax.jit(exported.call, compiler_options=compiler_options)
     _LOADED[name] = call
     return call

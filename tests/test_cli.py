@@ -495,15 +495,23 @@ def test_ctrl_c_keeps_a_checkpoint_and_resume_finishes_the_same_file(tmp_path, e
     assert full.returncode == 0, full.stderr
     out = tmp_path / "out.csv"
     checkpoint = tmp_path / "out.csv.checkpoint"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "jaxqpso", *map(str, args), "-o", str(out)],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    deadline = time.monotonic() + 240
-    while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.002)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
+    for _attempt in range(3):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "jaxqpso", *map(str, args), "-o", str(out)],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 240
+        while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.001)
+        # Stopped at once, so that it cannot finish before the Ctrl-C arrives; the pending
+        # SIGINT is delivered when it continues.
+        proc.send_signal(signal.SIGSTOP)
+        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=120)
+        if proc.returncode != 0:
+            break
+        out.unlink()  # it finished before the checkpoint was seen (a loaded machine): again
     assert proc.returncode == cli.EXIT_INTERRUPTED, (proc.returncode, stderr)
     assert "interrupted after" in stdout and "--resume to continue" in stdout, stdout
     assert not out.exists() and checkpoint.exists() and (tmp_path / "out.csv.partial").exists()
