@@ -496,12 +496,17 @@ def test_ctrl_c_keeps_a_checkpoint_and_resume_finishes_the_same_file(tmp_path, e
     out = tmp_path / "out.csv"
     checkpoint = tmp_path / "out.csv.checkpoint"
     for _attempt in range(3):
-        # SIGINT at its default in the child, as under a terminal: a test runner may ignore
-        # it (an xdist worker did, late in the suite), and an ignored SIGINT is inherited.
+        # SIGINT at its default and unblocked in the child, as under a terminal: a test
+        # runner's process may ignore or block it (late in the suite one did), and both are
+        # inherited, so the interrupt would never arrive.
+        def default_sigint():
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
         proc = subprocess.Popen(
             [sys.executable, "-m", "jaxqpso", *map(str, args), "-o", str(out)],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+            preexec_fn=default_sigint,
         )  # fmt: skip
         deadline = time.monotonic() + 240
         while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
