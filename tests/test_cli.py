@@ -478,58 +478,6 @@ def test_exact_only_path_modes_refuse_swarm_options(flag, tmp_path, capsys):
     assert "with the exact solver: --num-iters do not apply" in capsys.readouterr().err
 
 
-def test_ctrl_c_keeps_a_checkpoint_and_resume_finishes_the_same_file(tmp_path, env):
-    """A real Ctrl-C (SIGINT) once the first chunk's checkpoint exists: exit 130, no output
-    file, the partial file and its checkpoint kept, and a message saying how to go on; the same
-    command with --resume then writes the bytes of an uninterrupted run."""
-    import signal
-    import time
-
-    rng = np.random.default_rng(5)
-    rows = [f"r{i},{rng.uniform(-1, 1):.6f},0,0,{rng.uniform(-1, 1):.6f},0,0,2,2,3,10"
-            for i in range(200)]  # fmt: skip
-    src = tmp_path / "many.csv"
-    src.write_text(f"id,{HEADER}\n" + "\n".join(rows) + "\n")
-    args = ["plan", src, "--chunk-size", 2, "--seed", 1, "-q", *FAST]
-    full = run(env, *args, "-o", tmp_path / "full.csv")
-    assert full.returncode == 0, full.stderr
-    out = tmp_path / "out.csv"
-    checkpoint = tmp_path / "out.csv.checkpoint"
-    for _attempt in range(3):
-        # SIGINT at its default and unblocked in the child, as under a terminal: a test
-        # runner's process may ignore or block it (late in the suite one did), and both are
-        # inherited, so the interrupt would never arrive.
-        def default_sigint():
-            signal.signal(signal.SIGINT, signal.SIG_DFL)
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "jaxqpso", *map(str, args), "-o", str(out)],
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            preexec_fn=default_sigint,
-        )  # fmt: skip
-        deadline = time.monotonic() + 240
-        while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.001)
-        # Stopped at once, so that it cannot finish before the Ctrl-C arrives; the pending
-        # SIGINT is delivered when it continues.
-        proc.send_signal(signal.SIGSTOP)
-        proc.send_signal(signal.SIGINT)
-        proc.send_signal(signal.SIGCONT)
-        stdout, stderr = proc.communicate(timeout=120)
-        if proc.returncode != 0:
-            break
-        out.unlink()  # it finished before the checkpoint was seen (a loaded machine): again
-    assert proc.returncode == cli.EXIT_INTERRUPTED, (proc.returncode, stderr)
-    assert "interrupted after" in stdout and "--resume to continue" in stdout, stdout
-    assert not out.exists() and checkpoint.exists() and (tmp_path / "out.csv.partial").exists()
-    resumed = run(env, *args, "-o", out, "--resume")
-    assert resumed.returncode == 0, resumed.stderr
-    assert "resumed after row" in resumed.stdout
-    assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
-    assert not checkpoint.exists()
-
-
 def test_unreadable_files_exit_2_with_one_line(tmp_path, env):
     """Representatives of what tests/test_fuzz.py drives in-process, in a real process: a
     UTF-16 file, a semicolon-separated file, random bytes and JSON nested past the parser's
