@@ -207,7 +207,7 @@ def setup_jax(args) -> None:
             return  # an unwritable home: plan without the cache
         jax.config.update("jax_compilation_cache_dir", folder)
         # Every programme, the small ones (padding, slicing) too: reading one back is faster
-        # than compiling it (bench/cli_cache.py: 4.4 s against 5.1 s for a second run).
+        # than compiling it.
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         # Traced planners are kept too (jax.export), so a second run skips tracing as well.
         from jaxqpso import _aot

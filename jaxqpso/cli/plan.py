@@ -155,10 +155,13 @@ def run(args) -> int:
     from jaxqpso._validate import InvalidInputError
 
     need_duration = not args.min_duration
-    # Rows are numbered from 1 on the command line; `wanted` holds 0-based indices.
+    # Rows are numbered from 1 on the command line; `wanted` holds 0-based indices. The rows to
+    # draw (default the first four) are kept from pass 1, so the figure needs no third read.
     wanted = {r - 1 for r in args.rows or []}
+    if args.plot is not None and not wanted:
+        wanted = set(range(4))
     total, kept = _validate_file(args, need_duration, wanted)
-    if wanted and max(wanted) >= total:
+    if args.rows and max(wanted) >= total:
         raise UserError(
             f"--rows {max(wanted) + 1} is out of range: {args.segments} has rows 1 to {total}"
         )
@@ -246,39 +249,26 @@ def run(args) -> int:
         + f"; wrote {args.output}"
     )
     if args.plot is not None:
-        _plot_rows(args, need_duration, kept, planned)
+        _plot_rows(args, kept, planned)
     if args.fail_infeasible and num_feasible < total:
         return EXIT_INFEASIBLE
     return EXIT_OK
 
 
-def _plot_rows(args, need_duration: bool, kept: dict, planned: dict) -> None:
-    """The chosen rows (default the first four) as planned, titled by id and row number,
-    infeasible rows marked."""
+def _plot_rows(args, kept: dict, planned: dict) -> None:
+    """The rows kept from pass 1 (`--rows`, default the first four) as planned, titled by id
+    and row number, infeasible rows marked."""
     import numpy as np
 
-    from jaxqpso._io import iter_segment_chunks, read_plans
-    from jaxqpso._problem import SegmentProblem
+    from jaxqpso._io import read_plans
     from jaxqpso.cli._plot import VIOLATIONS, Panel, plot_segments
 
-    rows = sorted(kept) if kept else list(range(4))
-    missing = [r for r in rows if r not in planned]
-    if missing:
-        # Rows planned before a resume, or the default rows: read back from the output.
+    rows = sorted(kept)
+    if any(r not in planned for r in rows):
+        # Rows planned before a resume: read back from the output.
         ids, fields = read_plans(args.output)
-        rows = [r for r in rows if r < len(ids)]
         planned.update({r: {"id": ids[r], **{k: v[r] for k, v in fields.items()}}
                         for r in rows if r not in planned})  # fmt: skip
-    if any(r not in kept for r in rows):
-        for chunk in iter_segment_chunks(
-            args.segments, args.chunk_size, need_duration=need_duration
-        ):
-            n = len(chunk.ids)
-            for r in set(rows) & set(range(chunk.offset, chunk.offset + n)):
-                kept[r] = SegmentProblem(*(f[r - chunk.offset] for f in chunk.problem))
-                planned[r].setdefault("id", chunk.ids[r - chunk.offset])
-            if all(r in kept for r in rows):
-                break
     panels = []
     for r in rows:
         record = planned[r]
