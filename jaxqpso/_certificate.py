@@ -167,16 +167,6 @@ def _half_bounds(c: jax.Array) -> jax.Array:
     return jnp.maximum(l_abs, r_abs)
 
 
-@kn.batch_minor
-def _second_tree(x: jax.Array, combine) -> jax.Array:
-    """Pairwise reduction over axis 1 by slices (elementwise across axes 0 and 2+)."""
-    while x.shape[1] > 1:
-        half = x.shape[1] // 2
-        head = combine(x[:, :half], x[:, half : 2 * half])
-        x = head if x.shape[1] % 2 == 0 else jnp.concatenate([head, x[:, -1:]], axis=1)
-    return x[:, 0]
-
-
 def _coefficient_major(rows: np.ndarray, cells: int) -> np.ndarray:
     """Rows (cells * k, m + 1) of a restriction map reordered to (k * cells, m + 1)."""
     k = rows.shape[0] // cells
@@ -223,7 +213,7 @@ def max_abs_bound(c: jax.Array, cells: int = CELLS, refine: int = REFINE) -> jax
         hot = iota == i[None]
         pending = jnp.where(hot, -jnp.inf, pending)
         picks.append(hot)
-        chosen.append(_second_tree(jnp.where(hot[None], r0, 0.0), jnp.add))  # (m + 1, ...)
+        chosen.append(jnp.sum(jnp.where(hot[None], r0, 0.0), axis=1))  # (m + 1, ...)
     refined = _half_bounds(jnp.stack(chosen, axis=1))  # (refine, ...)
     taken = functools.reduce(jnp.logical_or, picks)
     rest = kn.lead_max(jnp.where(taken & ~monotone, -jnp.inf, bound))

@@ -403,12 +403,14 @@ def _plan_flat_impl(
     return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
 
 
-# XLA:CPU's newer fusion emitters (jaxlib 0.10) run the solver's small batch-minor kernels
-# about 3x slower than the legacy emitters; on the CPU the tile programme is compiled with the
-# legacy ones (the plain twin, without options, is what other backends compile; both give the
-# same plans to rounding, tests/test_core.py). Inside a caller's own `jax.jit` the caller's
-# options apply (XLA takes compiler options at the top level only).
-_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# XLA:CPU (jaxlib 0.10) runs the swarm's fitness kernels about 1.4x faster with its legacy
+# emitters than with the newer fusion emitters, and the exact solve about 1.2x slower (tile of
+# 512, float32, 2-core CPU: swarm 73 against 106 ms, exact 165 against 139 ms); on the CPU a
+# tile programme in which the swarm runs is compiled with the legacy ones. The plain programme,
+# without options, is what other backends and a caller's own `jax.jit` compile (XLA takes
+# compiler options at the top level only); both give the same plans to rounding
+# (tests/test_core.py compares the two under vmap and scan).
+_SWARM_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _TILE_STATIC = ("tile", *_STATIC)
 
 
@@ -418,38 +420,106 @@ def _tile_impl(problems, key, index_offset, objective_data, *, tile, **static):
 
 
 _tile_plain = jax.jit(_tile_impl, static_argnames=_TILE_STATIC)
-_tile_cpu = jax.jit(_tile_impl, static_argnames=_TILE_STATIC, compiler_options=_CPU_OPTIONS)
+_tile_legacy = jax.jit(_tile_impl, static_argnames=_TILE_STATIC,
+                       compiler_options=_SWARM_CPU_OPTIONS)  # fmt: skip
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
+
+
+def _cpu_options(solver: str) -> dict | None:
+    """Compiler options of a tile programme on the CPU backend (see `_SWARM_CPU_OPTIONS`)."""
+    return _SWARM_CPU_OPTIONS if "swarm" in solver else None
+
+
+def _trace_context():
+    """The configuration a jitted call is keyed on in this thread (None where unknown)."""
+    try:
+        from jax._src import config as _config
+
+        return _config.trace_context()
+    except Exception:  # a JAX without it: tiles run in the calling thread
+        return None
+
+
+_WARM: set = set()  # tile programmes this process has called (`_signature`)
+
+
+def _signature(args, options, tile: int, static: dict):
+    """What a tile programme is compiled for: its options, statics and argument types."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    avals = tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
+    return (options is None, jax.default_backend(), tile, tuple(sorted(static.items())), tree,
+            avals)  # fmt: skip
+
+
+def _tile_workers(count: int) -> int:
+    """Threads that run the tiles of one call on the CPU: one per core, at most one per tile.
+
+    One tile programme keeps about one core busy (its kernels are small and sequential), so
+    the tiles of a call run side by side, one thread per core. Each tile is the same compiled
+    programme on its own rows, so the plans do not depend on the threads (bitwise).
+    """
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(count, cores or 1))
 
 
 def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     """Plan (B,) segments, B a multiple of `tile`.
 
-    Called with concrete arrays, each tile is one call of the compiled tile programme
-    (dispatched asynchronously), so one programme per tile size serves every batch size.
+    Called with concrete arrays, each tile is one call of the compiled tile programme, so one
+    programme per tile size serves every batch size. On the CPU the tiles after the first run
+    in `_tile_workers` threads (on other backends they are dispatched asynchronously in turn).
     Inside a caller's transformation (jit, vmap, grad) the tiles run as a `lax.map`.
     """
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
         return _plan_flat_traced(problems, key, index_offset, objective_data, tile=tile, **static)
     cpu = jax.default_backend() == "cpu"
-    fn = _tile_cpu if cpu else _tile_plain
+    options = _cpu_options(static["solver"]) if cpu else None
+    fn = _tile_plain if options is None else _tile_legacy
     batch = problems.duration.shape[0]
-    parts = []
-    call = None
-    for start in range(0, batch, tile):
+
+    def tile_args(start):
         rows = slice(start, start + tile)
-        args = (
+        return (
             SegmentProblem(*(f[rows] for f in problems)), key,
             jnp.asarray(index_offset, jnp.uint32) + jnp.uint32(start),
             jax.tree_util.tree_map(lambda x, r=rows: x[r], objective_data),
         )
-        if start == 0:
-            # A programme exported by an earlier process, where the CLI keeps them (_aot).
-            from jaxqpso import _aot
 
-            call = _aot.tile_call(_tile_impl, _CPU_OPTIONS if cpu else None, args, tile, static)
-        parts.append(fn(*args, tile=tile, **static) if call is None else call(*args))
+    first = tile_args(0)
+    # A programme exported by an earlier process, where the CLI keeps them (_aot).
+    from jaxqpso import _aot
+
+    call = _aot.tile_call(_tile_impl, options, first, tile, static)
+    if call is None:
+        call = functools.partial(fn, tile=tile, **static)
+    starts = list(range(0, batch, tile))
+    workers = _tile_workers(len(starts)) if cpu else 1
+    context = _trace_context() if workers > 1 else None
+    if context is None:
+        parts = [call(*(first if s == 0 else tile_args(s))) for s in starts]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        signature = _signature(first, options, tile, static)
+        parts = []
+        if signature not in _WARM:
+            parts.append(call(*first))  # traces and compiles once, in this thread
+            starts = starts[1:]
+        _WARM.add(signature)
+
+        def run(start):
+            # A thread keyed differently (a caller's thread-local configuration) would trace
+            # again under other settings: such a tile runs in the calling thread instead.
+            if _trace_context() != context:
+                return None
+            return jax.block_until_ready(call(*tile_args(start)))
+
+        with ThreadPoolExecutor(workers, thread_name_prefix="jaxqpso-tile") as pool:
+            done = list(pool.map(run, starts))
+        parts += [call(*tile_args(s)) if r is None else r for s, r in zip(starts, done, strict=True)]
     if len(parts) == 1:
         return parts[0]
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)

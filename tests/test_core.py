@@ -5,6 +5,8 @@ dense evaluation (40,001 points), the exact solver against HiGHS on a dense-grid
 degree (1,001 points, `reference.sampled_lp`), gradients against central finite differences.
 """
 
+import os
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -52,38 +54,34 @@ def test_certificate_of_a_line_and_of_a_known_peak(x64):
 # --------------------------------------------------------------------------- kernels
 
 
-@pytest.mark.parametrize("name", ["lead_sum", "lead_max", "lead_min", "lead_argmin", "lead_argmax"])
-def test_cpu_and_plain_reductions_agree(name, x64):
-    x = jnp.asarray(np.random.default_rng(0).normal(size=(13, 7, 5)))
-    fn = getattr(kn, name)
-    with kn.forms(True):
-        cpu = jax.tree_util.tree_map(np.asarray, fn(x))
-    with kn.forms(False):
-        plain = jax.tree_util.tree_map(np.asarray, fn(x))
-    for a, b in zip(jax.tree_util.tree_leaves(cpu), jax.tree_util.tree_leaves(plain), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
-
-
-def test_cpu_and_plain_products_agree(x64):
+def test_batch_minor_kernels_match_numpy(x64):
+    """The leading-axis kernels against NumPy, batch axes trailing; argmin/argmax keep the
+    first index on ties (the pricing's rule)."""
     rng = np.random.default_rng(1)
-    a = jnp.asarray(rng.normal(size=(6, 6, 9)))
-    v = jnp.asarray(rng.normal(size=(6, 9)))
+    x = rng.normal(size=(13, 7, 5))
+    x[4] = x[9] = x.min(axis=0) - 1.0  # a tie for the minimum: index 4 wins
+    for name, ref in (("lead_sum", x.sum(0)), ("lead_max", x.max(0)), ("lead_min", x.min(0))):
+        np.testing.assert_allclose(np.asarray(getattr(kn, name)(jnp.asarray(x))), ref, rtol=1e-13)
+    value, index = kn.lead_argmin(jnp.asarray(x))
+    np.testing.assert_array_equal(np.asarray(index), np.full((7, 5), 4))
+    np.testing.assert_allclose(np.asarray(value), x.min(0), rtol=1e-13)
+    _, index = kn.lead_argmax(jnp.asarray(-x))
+    np.testing.assert_array_equal(np.asarray(index), np.full((7, 5), 4))
+    a = rng.normal(size=(6, 6, 9))
+    v = rng.normal(size=(6, 9))
     m = rng.normal(size=(4, 6))
-    outs = {}
-    for cpu in (True, False):
-        with kn.forms(cpu), jax.numpy_rank_promotion("allow"):  # batch-minor broadcasting
-            outs[cpu] = [
-                np.asarray(f)
-                for f in (
-                    kn.mv(a, v),
-                    kn.mtv(a, v),
-                    kn.cmv(m, v),
-                    kn.dot(v, v),
-                    kn.solve_small(a, v),
-                )
-            ]
-    for a_, b_ in zip(outs[True], outs[False], strict=True):
-        np.testing.assert_allclose(a_, b_, rtol=1e-10, atol=1e-12)
+    with jax.numpy_rank_promotion("allow"):  # batch-minor broadcasting
+        got = [np.asarray(f) for f in (
+            kn.mv(jnp.asarray(a), jnp.asarray(v)), kn.mtv(jnp.asarray(a), jnp.asarray(v)),
+            kn.cmv(m, jnp.asarray(v)), kn.dot(jnp.asarray(v), jnp.asarray(v)),
+            kn.solve_small(jnp.asarray(a), jnp.asarray(v)),
+        )]  # fmt: skip
+    want = [
+        np.einsum("ijb,jb->ib", a, v), np.einsum("ijb,ib->jb", a, v), m @ v, (v * v).sum(0),
+        np.stack([np.linalg.solve(a[:, :, b], v[:, b]) for b in range(9)], axis=1),
+    ]  # fmt: skip
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-10, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- exact solver
@@ -261,6 +259,23 @@ def test_plans_agree_across_batch_sizes_and_tiles():
             np.asarray(b.peak_acceleration)[~differ],
             rtol=5e-3,
         )
+
+
+def test_tiles_run_in_threads_give_the_same_bits(monkeypatch):
+    """On the CPU the tiles of one call run in threads (`_segment._tile_workers`): the plans
+    are bitwise those of running the tiles one after another in the calling thread."""
+    from jaxqpso import _segment
+
+    ps = reference.random_problems(9, 24)
+    p = _problem(ps, jnp.float32)
+    kw = dict(key=jax.random.key(0), solver="exact", tile=8)
+    threaded = plan_segments(p, **kw)
+    assert _segment._tile_workers(3) == min(3, len(os.sched_getaffinity(0)))
+    monkeypatch.setattr(_segment, "_tile_workers", lambda count: 1)
+    serial = plan_segments(p, **kw)
+    for a, b in zip(jax.tree_util.tree_leaves(threaded), jax.tree_util.tree_leaves(serial),
+                    strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_single_segment_and_float32_float64_agree(x64):
