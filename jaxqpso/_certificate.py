@@ -149,7 +149,14 @@ def _half_bounds(c: jax.Array) -> jax.Array:
     m = c.shape[0] - 1
     d1 = m * (c[1:] - c[:-1])
     d2 = (m - 1) * (d1[1:] - d1[:-1])
-    u = _critical_point(d1, d2)
+    # The split point's derivative is the implicit one of q'(u) = 0, du = -dq'(u) / q''(u),
+    # not that of the Newton iterations: differentiating those cost ~40x the forward pass
+    # under reverse mode on XLA:CPU (jaxlib 0.10). The value of u is unchanged.
+    u0 = jax.lax.stop_gradient(_critical_point(d1, d2))
+    f = kn.dot(jax.lax.stop_gradient(bz.basis_values(m - 1, u0)), d1)
+    fp = kn.dot(jax.lax.stop_gradient(bz.basis_values(m - 2, u0)), d2)
+    step = jnp.where(fp == 0, 0.0, -f / jnp.where(fp == 0, 1.0, fp))
+    u = u0 + (step - jax.lax.stop_gradient(step))
     left, right = _split(c, u)
     dl, dr = left[1:] - left[:-1], right[1:] - right[:-1]
     l_mono = (kn.lead_min(dl[:-1]) >= 0) | (kn.lead_max(dl[:-1]) <= 0)
