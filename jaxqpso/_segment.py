@@ -430,47 +430,17 @@ def _cpu_options(solver: str) -> dict | None:
     return _SWARM_CPU_OPTIONS if "swarm" in solver else None
 
 
-def _trace_context():
-    """The configuration a jitted call is keyed on in this thread (None where unknown)."""
-    try:
-        from jax._src import config as _config
-
-        return _config.trace_context()
-    except Exception:  # a JAX without it: tiles run in the calling thread
-        return None
-
-
-_WARM: set = set()  # tile programmes this process has called (`_signature`)
-
-
-def _signature(args, options, tile: int, static: dict):
-    """What a tile programme is compiled for: its options, statics and argument types."""
-    leaves, tree = jax.tree_util.tree_flatten(args)
-    avals = tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
-    return (options is None, jax.default_backend(), tile, tuple(sorted(static.items())), tree,
-            avals)  # fmt: skip
-
-
-def _tile_workers(count: int) -> int:
-    """Threads that run the tiles of one call on the CPU: one per core, at most one per tile.
-
-    One tile programme keeps about one core busy (its kernels are small and sequential), so
-    the tiles of a call run side by side, one thread per core. Each tile is the same compiled
-    programme on its own rows, so the plans do not depend on the threads (bitwise).
-    """
-    import os
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(count, cores or 1))
-
-
 def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     """Plan (B,) segments, B a multiple of `tile`.
 
-    Called with concrete arrays, each tile is one call of the compiled tile programme, so one
-    programme per tile size serves every batch size. On the CPU the tiles after the first run
-    in `_tile_workers` threads (on other backends they are dispatched asynchronously in turn).
+    Called with concrete arrays, each tile is one call of the compiled tile programme
+    (dispatched asynchronously), so one programme per tile size serves every batch size.
     Inside a caller's transformation (jit, vmap, grad) the tiles run as a `lax.map`.
+
+    Tiles are not run side by side in threads on the CPU, although one tile keeps only about
+    one core busy: two concurrent executions on XLA:CPU's intra-op pool (jaxlib 0.10) can
+    deadlock, each waiting on the pool inside LAPACK's batched LU (`kn.solve_small`), seen in
+    float64 at 1,000 segments. Measured before it was taken out: 1.6-3x the throughput.
     """
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
@@ -495,31 +465,7 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     call = _aot.tile_call(_tile_impl, options, first, tile, static)
     if call is None:
         call = functools.partial(fn, tile=tile, **static)
-    starts = list(range(0, batch, tile))
-    workers = _tile_workers(len(starts)) if cpu else 1
-    context = _trace_context() if workers > 1 else None
-    if context is None:
-        parts = [call(*(first if s == 0 else tile_args(s))) for s in starts]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        signature = _signature(first, options, tile, static)
-        parts = []
-        if signature not in _WARM:
-            parts.append(call(*first))  # traces and compiles once, in this thread
-            starts = starts[1:]
-        _WARM.add(signature)
-
-        def run(start):
-            # A thread keyed differently (a caller's thread-local configuration) would trace
-            # again under other settings: such a tile runs in the calling thread instead.
-            if _trace_context() != context:
-                return None
-            return jax.block_until_ready(call(*tile_args(start)))
-
-        with ThreadPoolExecutor(workers, thread_name_prefix="jaxqpso-tile") as pool:
-            done = list(pool.map(run, starts))
-        parts += [call(*tile_args(s)) if r is None else r for s, r in zip(starts, done, strict=True)]
+    parts = [call(*(first if start == 0 else tile_args(start))) for start in range(0, batch, tile)]
     if len(parts) == 1:
         return parts[0]
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)

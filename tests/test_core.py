@@ -5,8 +5,6 @@ dense evaluation (40,001 points), the exact solver against HiGHS on a dense-grid
 degree (1,001 points, `reference.sampled_lp`), gradients against central finite differences.
 """
 
-import os
-
 import chex
 import jax
 import jax.numpy as jnp
@@ -259,23 +257,6 @@ def test_plans_agree_across_batch_sizes_and_tiles():
             np.asarray(b.peak_acceleration)[~differ],
             rtol=5e-3,
         )
-
-
-def test_tiles_run_in_threads_give_the_same_bits(monkeypatch):
-    """On the CPU the tiles of one call run in threads (`_segment._tile_workers`): the plans
-    are bitwise those of running the tiles one after another in the calling thread."""
-    from jaxqpso import _segment
-
-    ps = reference.random_problems(9, 24)
-    p = _problem(ps, jnp.float32)
-    kw = dict(key=jax.random.key(0), solver="exact", tile=8)
-    threaded = plan_segments(p, **kw)
-    assert _segment._tile_workers(3) == min(3, len(os.sched_getaffinity(0)))
-    monkeypatch.setattr(_segment, "_tile_workers", lambda count: 1)
-    serial = plan_segments(p, **kw)
-    for a, b in zip(jax.tree_util.tree_leaves(threaded), jax.tree_util.tree_leaves(serial),
-                    strict=True):  # fmt: skip
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_single_segment_and_float32_float64_agree(x64):
