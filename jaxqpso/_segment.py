@@ -37,7 +37,7 @@ from jaxqpso import _bernstein as bz
 from jaxqpso import _certificate
 from jaxqpso._exact import MARGIN, PEAK_OBJECTIVES, exact_coeffs
 from jaxqpso._exchange import ExchangeSettings
-from jaxqpso._problem import SegmentProblem
+from jaxqpso._problem import SegmentProblem, float_dtype
 from jaxqpso._swarm_common import deb_better
 from jaxqpso._validate import BOUNDARY_RTOL
 
@@ -444,17 +444,23 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     """
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
-        return _plan_flat_traced(problems, key, index_offset, objective_data, tile=tile, **static)
+        offset = jnp.asarray(index_offset, jnp.uint32)
+        return _plan_flat_traced(problems, key, offset, objective_data, tile=tile, **static)
     cpu = jax.default_backend() == "cpu"
     options = _cpu_options(static["solver"]) if cpu else None
     fn = _tile_plain if options is None else _tile_legacy
     batch = problems.duration.shape[0]
 
     def tile_args(start):
+        if isinstance(index_offset, (int, np.integer)):
+            offset = np.uint32((int(index_offset) + start) % 2**32)
+        else:
+            offset = jnp.asarray(index_offset, jnp.uint32) + jnp.uint32(start)
+        if batch == tile:
+            return problems, key, offset, objective_data
         rows = slice(start, start + tile)
         return (
-            SegmentProblem(*(f[rows] for f in problems)), key,
-            jnp.asarray(index_offset, jnp.uint32) + jnp.uint32(start),
+            SegmentProblem(*(f[rows] for f in problems)), key, offset,
             jax.tree_util.tree_map(lambda x, r=rows: x[r], objective_data),
         )
 
@@ -718,16 +724,10 @@ def plan_segments(
         from jaxqpso._validate import check_segment_problem
 
         problems = check_segment_problem(problems)
-    problems = SegmentProblem(*problems).broadcast()
+    problems = SegmentProblem(*problems)
     batch = problems.batch_shape
-    if boundary_jerk is not None:
-        objective_data = _boundary_jerk_data(boundary_jerk, problems, check)
-    flat = SegmentProblem(*(f.reshape(-1) for f in problems))
-    data = jax.tree_util.tree_map(
-        lambda x: jnp.reshape(x, (-1,) + jnp.shape(x)[len(batch) :]), objective_data
-    )
     if tile is None:
-        tile = default_tile(flat.duration.shape[0])
+        tile = default_tile(int(np.prod(batch, dtype=np.int64)))
     static = dict(
         degree=degree,
         objective=objective,
@@ -742,11 +742,48 @@ def plan_segments(
         options=tuple(sorted(options.items())),
         jerk_ends=boundary_jerk is not None,
     )
+    if sharding is None and boundary_jerk is None:
+        # Flatten, pad, plan and cut back in two small compiled calls around the tiles: one
+        # segment per call would otherwise spend most of its time in ~50 eager operations.
+        if not (isinstance(tile, int) and tile >= 1):
+            raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
+        tile = max(tile, 2)  # see `plan_flat`
+        count = int(np.prod(batch, dtype=np.int64))
+        size = padded_size(count, tile)
+        dtype = jnp.dtype(float_dtype(problems))
+        padded, data = _flat_padded(problems, objective_data, dtype=dtype, shape=batch, size=size)
+        plan = _plan_flat(padded, key, index_offset, data, tile=tile, **static)
+        return _cut_back(plan, count=count, shape=batch)
+    problems = problems.broadcast()
+    if boundary_jerk is not None:
+        objective_data = _boundary_jerk_data(boundary_jerk, problems, check)
+    flat = SegmentProblem(*(f.reshape(-1) for f in problems))
+    data = jax.tree_util.tree_map(
+        lambda x: jnp.reshape(x, (-1,) + jnp.shape(x)[len(batch) :]), objective_data
+    )
     if sharding is not None and len(batch) == 1:
         plan = _chunked.plan_sharded(flat, key, index_offset, data, sharding, tile=tile, **static)
     else:
         plan = plan_flat(flat, key, index_offset, data, tile=tile, **static)
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), plan)
+
+
+@functools.partial(jax.jit, static_argnames=("dtype", "shape", "size"))
+def _flat_padded(problems: SegmentProblem, data, *, dtype, shape: tuple, size: int):
+    """Fields broadcast to `shape` in `dtype`, flattened and padded to `size` rows (`_pad_rows`);
+    `objective_data` flattened over the batch axes and padded alike."""
+    flat = SegmentProblem(*(jnp.broadcast_to(jnp.asarray(f, dtype), shape).reshape(-1)
+                            for f in problems))  # fmt: skip
+    data = jax.tree_util.tree_map(
+        lambda x: _pad_rows(jnp.reshape(x, (-1,) + jnp.shape(x)[len(shape) :]), size), data
+    )
+    return SegmentProblem(*(_pad_rows(f, size) for f in flat)), data
+
+
+@functools.partial(jax.jit, static_argnames=("count", "shape"))
+def _cut_back(plan: SegmentPlan, *, count: int, shape: tuple) -> SegmentPlan:
+    """The first `count` rows of a padded flat plan, with the batch shape `shape`."""
+    return jax.tree_util.tree_map(lambda x: x[:count].reshape(shape + x.shape[1:]), plan)
 
 
 def _boundary_jerk_data(boundary_jerk, problems: SegmentProblem, check: bool) -> dict:
