@@ -8,9 +8,9 @@
 #
 # It creates a virtual environment in .venv-gpu, installs jax with its CUDA 12 wheels
 # ("jax[cuda12]", no system CUDA toolkit needed) and this package with the bench extras, prints
-# the devices JAX sees, and runs bench/core_speed.py, the same benchmark as on the CPU. On a GPU
-# the planner traces its portable kernels (the plain jnp forms of `jaxqpso._kernels`) and
-# compiles without the XLA:CPU options. The result files record the device, jax and jaxlib
+# the devices JAX sees, and runs bench/core_speed.py, the same benchmark as on the CPU. The
+# kernels (`jaxqpso._kernels`) are plain jnp on every backend; on a GPU the tile programmes
+# compile without the XLA:CPU emitter option that the swarm's programmes use on the CPU. The result files record the device, jax and jaxlib
 # versions, dtype and batch.
 #
 # Environment: PYTHON (default python3), VENV (default .venv-gpu), SUFFIX (result file suffix,
