@@ -237,7 +237,8 @@ def test_plans_agree_across_batch_sizes_and_tiles():
     except on at most one borderline row (certified feasible in one and within 1e-4 of every
     limit in the other), and on the rest the certified peaks agree to 5e-3 relative: rounding
     changes the exchange's path, and each plan is within the float32 solver's gap to the optimum
-    (largest measured 2.7e-3, README); coefficients may differ where the optimum is not unique."""
+    (largest measured 7.8e-4 on the test set, 6.5e-3 on one problem of the tuning set, README);
+    coefficients may differ where the optimum is not unique."""
     ps = reference.random_problems(9, 24)
     p = _problem(ps, jnp.float32)
     head = _problem(ps, jnp.float32, slice(0, 5))
