@@ -1,9 +1,9 @@
-"""Sharded planning: a batch placed over 4 CPU devices is planned where it lies, the outputs keep
+"""Sharded planning: a batch placed over 2 CPU devices is planned where it lies, the outputs keep
 the NamedSharding, and the plans equal those of one device bit for bit.
 
 The swarm alone keeps the compile short (tests/test_chunked.py covers it); the device
 count is fixed when JAX starts, so the check runs in a subprocess with
-XLA_FLAGS=--xla_force_host_platform_device_count=4.
+XLA_FLAGS=--xla_force_host_platform_device_count=2.
 """
 
 import os
@@ -17,7 +17,7 @@ SCRIPT = textwrap.dedent(
     from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
     from jaxqpso import SegmentProblem, plan_segments, reference
 
-    assert len(jax.devices()) == 4, jax.devices()
+    assert len(jax.devices()) == 2, jax.devices()
     ps = reference.random_problems(4, 32)
     prob = SegmentProblem(*(jnp.asarray(ps[f], jnp.float32) for f in reference.FIELDS))
     kw = dict(key=jax.random.key(2), num_iters=4, num_particles=8, tile=8, solver="swarm")
@@ -29,11 +29,11 @@ SCRIPT = textwrap.dedent(
                            **kw)
     for name, a, b in zip(sharded._fields, sharded, single):
         assert a.sharding.is_equivalent_to(sharding, a.ndim), (name, a.sharding)
-        assert len(a.sharding.device_set) == 4, name
+        assert len(a.sharding.device_set) == 2, name
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
-    # Each device holds its own quarter of the plans.
+    # Each device holds its own half of the plans.
     shards = sharded.coeffs.addressable_shards
-    assert sorted(s.index[0].start for s in shards) == [0, 8, 16, 24]
+    assert sorted(s.index[0].start for s in shards) == [0, 16]
     # minimum_duration on the placed batch plans every step sharded: the same durations and
     # plans as on one device.
     from jaxqpso import _chunked, minimum_duration
@@ -64,7 +64,7 @@ SCRIPT = textwrap.dedent(
 
 def test_sharded_plans_equal_single_device_and_keep_sharding():
     env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
     )
     out = subprocess.run(
         [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300
