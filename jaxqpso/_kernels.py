@@ -9,8 +9,9 @@ module names them once.
 Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.einsum`) on every backend. An
 earlier version traced CPU forms beside them (pairwise trees of slices, products unrolled over
 their inner dimension); with XLA:CPU's fusion emitters (jaxlib 0.10) the plain forms compile
-in about two thirds of the time and run the exact tile faster (512 segments, float32, 2-core
-CPU: 125 ms against 168 ms; compile 7.3 s against 10.8 s), so the CPU forms were removed.
+faster and run the exact tile faster (one profiling run, 512 segments, float32, 2-core CPU,
+not a committed benchmark: 125 ms against 168 ms, compile 7.3 s against 10.8 s; the committed
+effect on the whole planner is in bench/results/core_speed.md), so the CPU forms were removed.
 """
 
 from __future__ import annotations

@@ -403,13 +403,14 @@ def _plan_flat_impl(
     return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
 
 
-# XLA:CPU (jaxlib 0.10) runs the swarm's fitness kernels about 1.4x faster with its legacy
-# emitters than with the newer fusion emitters, and the exact solve about 1.2x slower (tile of
-# 512, float32, 2-core CPU: swarm 73 against 106 ms, exact 165 against 139 ms); on the CPU a
-# tile programme in which the swarm runs is compiled with the legacy ones. The plain programme,
-# without options, is what other backends and a caller's own `jax.jit` compile (XLA takes
-# compiler options at the top level only); both give the same plans to rounding
-# (tests/test_core.py compares the two under vmap and scan).
+# XLA:CPU (jaxlib 0.10) ran the swarm's fitness kernels faster with its legacy emitters than
+# with the newer fusion emitters, and the exact solve slower (one profiling run, tile of 512,
+# float32, 2-core CPU, not a committed benchmark: swarm 73 against 106 ms, exact 165 against
+# 139 ms); on the CPU a tile programme in which the swarm runs is compiled with the legacy
+# ones. The plain programme, without options, is what other backends and a caller's own
+# `jax.jit` compile (XLA takes compiler options at the top level only); both give the same
+# plans to rounding (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the
+# two).
 _SWARM_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _TILE_STATIC = ("tile", *_STATIC)
 
@@ -440,7 +441,8 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     Tiles are not run side by side in threads on the CPU, although one tile keeps only about
     one core busy: two concurrent executions on XLA:CPU's intra-op pool (jaxlib 0.10) can
     deadlock, each waiting on the pool inside LAPACK's batched LU (`kn.solve_small`), seen in
-    float64 at 1,000 segments. Measured before it was taken out: 1.6-3x the throughput.
+    float64 at 1,000 segments. Before it was taken out it gave 1.6-3x the throughput in
+    profiling runs (not a committed benchmark).
     """
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
@@ -745,9 +747,7 @@ def plan_segments(
     if sharding is None and boundary_jerk is None:
         # Flatten, pad, plan and cut back in two small compiled calls around the tiles: one
         # segment per call would otherwise spend most of its time in ~50 eager operations.
-        if not (isinstance(tile, int) and tile >= 1):
-            raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
-        tile = max(tile, 2)  # see `plan_flat`
+        tile = _checked_tile(tile)
         count = int(np.prod(batch, dtype=np.int64))
         size = padded_size(count, tile)
         dtype = jnp.dtype(float_dtype(problems))
@@ -816,13 +816,18 @@ def _boundary_jerk_data(boundary_jerk, problems: SegmentProblem, check: bool) ->
     return out
 
 
-def plan_flat(problems, key, index_offset, data, *, tile: int, **static) -> SegmentPlan:
-    """Plan (B,) segments on one device: pad to whole tiles (`padded_size`), plan, drop the pads."""
+def _checked_tile(tile) -> int:
+    """A valid `tile` argument as the tile size planned: an integer >= 1, and 1 runs as 2 (with
+    every batch axis of size 1, XLA:CPU (jaxlib 0.10) exhausts memory compiling the
+    row-unrolled swarm fitness and the process is killed)."""
     if not (isinstance(tile, int) and tile >= 1):
         raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
-    # tile=1 runs as tile=2: with every batch axis of size 1, XLA:CPU (jaxlib 0.10) exhausts
-    # memory compiling the row-unrolled swarm fitness and the process is killed.
-    tile = max(tile, 2)
+    return max(tile, 2)
+
+
+def plan_flat(problems, key, index_offset, data, *, tile: int, **static) -> SegmentPlan:
+    """Plan (B,) segments on one device: pad to whole tiles (`padded_size`), plan, drop the pads."""
+    tile = _checked_tile(tile)
     count = problems.duration.shape[0]
     size = padded_size(count, tile)
     padded = SegmentProblem(*(_pad_rows(f, size) for f in problems))
