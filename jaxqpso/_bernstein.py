@@ -236,63 +236,13 @@ def _matvec(m: np.ndarray, x: jax.Array) -> jax.Array:
     return out
 
 
-def affine_rows(m: np.ndarray, x: jax.Array, offset: jax.Array | None = None) -> list[jax.Array]:
-    """Rows of offset + m x as separate arrays: [offset[..., r] + sum_j m[r, j] x[..., j]].
-
-    The planner's hot loop, the swarm's fitness, applies one constant map to a few
-    coordinates per particle and then takes maxima over the rows. Written as one scalar
-    expression per row, with the constants inlined and exact zeros skipped, XLA fuses the whole
-    evaluation into a single elementwise loop over the batch and particle axes, vectorised over
-    the batch; a (..., R) array reduced over its minor axis R (about 100 rows) is emitted by
-    XLA:CPU (jaxlib 0.10) as a scalar loop instead. Every row is a fixed sequence of multiplies
-    and adds, so its bits do not depend on the batch size.
-
-    Args:
-      m: (R, k) constant NumPy matrix.
-      x: (..., k) array.
-      offset: optional (..., R) array (broadcast against x's leading axes).
-
-    Returns:
-      R arrays of shape broadcast(x.shape[:-1], offset.shape[:-1]), in x's dtype.
-    """
-    m = np.asarray(m, np.float64)
-    dtype = x.dtype
-    cols = [x[..., j] for j in range(m.shape[1])]
-    out = []
-    for r in range(m.shape[0]):
-        acc = None if offset is None else offset[..., r]
-        for j, x_j in enumerate(cols):
-            if m[r, j] == 0.0:
-                continue
-            term = jnp.asarray(m[r, j], dtype) * x_j
-            acc = term if acc is None else acc + term
-        out.append(jnp.zeros(x.shape[:-1], dtype) if acc is None else acc)
-    return out
-
-
-def quadratic_form(g: np.ndarray, b: list[jax.Array]) -> jax.Array:
-    """b' g b for a constant symmetric (k, k) matrix g and b given as k arrays (rows unrolled)."""
-    g = np.asarray(g, np.float64)
-    dtype = b[0].dtype
-    total = None
-    for i in range(len(b)):
-        row = None
-        for j in range(i, len(b)):
-            w = g[i, j] if i == j else 2.0 * g[i, j]
-            if w == 0.0:
-                continue
-            term = jnp.asarray(w, dtype) * b[j]
-            row = term if row is None else row + term
-        if row is not None:
-            total = b[i] * row if total is None else total + b[i] * row
-    return jnp.zeros_like(b[0]) if total is None else total
-
-
-def running_max(xs: list[jax.Array]) -> jax.Array:
-    """Elementwise maximum of a list of equal-shape arrays, in list order."""
-    out = xs[0]
-    for x in xs[1:]:
-        out = jnp.maximum(out, x)
+def quadratic_form(g: np.ndarray, b: jax.Array) -> jax.Array:
+    """b' g b over the last axis, for a constant symmetric (k, k) matrix g: b . (g b), with
+    g b a sum over columns (`_matvec`) and the dot an explicit sum of products."""
+    gb = _matvec(g, b)
+    out = b[..., 0] * gb[..., 0]
+    for k in range(1, b.shape[-1]):
+        out = out + b[..., k] * gb[..., k]
     return out
 
 

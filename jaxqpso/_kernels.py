@@ -81,14 +81,45 @@ def cmv(m, x: jax.Array) -> jax.Array:
 
 
 def solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Solve per-segment systems a (n, n, ...) x = b (n, ...) (LU with partial pivoting).
+    """Solve per-segment systems a (n, n, ...) x = b (n, ...): LU elimination with partial
+    pivoting, then back substitution, one column (one unknown) per trip of a `fori_loop`.
 
-    One batched LAPACK-style solve on every backend: an unrolled elimination is slower on
-    XLA:CPU for n >= 10. A singular system gives non-finite entries.
+    Every step is elementwise over the trailing (segment) axes and reduces over the short
+    leading axis only, so it vectorises across segments on any backend and is compiled once
+    whatever n. It replaced a batched LAPACK LU (`jnp.linalg.solve`), whose XLA:CPU custom call
+    waits on the intra-op thread pool and so could deadlock two tile programmes run side by side
+    (`_segment._plan_flat`). A zero pivot (an exactly singular system) gives non-finite
+    entries; a nearly singular one, as with LAPACK, huge ones, which the caller's checks of the
+    result reject (`_exchange.newton_finish`).
     """
-    am = jnp.moveaxis(a, (0, 1), (-2, -1))
-    bm = jnp.moveaxis(b, 0, -1)[..., None]
-    return jnp.moveaxis(jnp.linalg.solve(am, bm)[..., 0], -1, 0)
+    n = a.shape[0]
+    rows = jnp.arange(n).reshape((n,) + (1,) * (a.ndim - 2))
+    aug = jnp.concatenate([a, b[:, None]], axis=1)  # (n, n + 1, ...)
+
+    def eliminate(k, aug):
+        col = jax.lax.dynamic_index_in_dim(aug, k, axis=1, keepdims=False)  # (n, ...)
+        # Partial pivoting: the largest |entry| of column k on or below the diagonal.
+        p = jnp.argmax(jnp.where(rows >= k, jnp.abs(col), -1.0), axis=0)  # (...)
+        at_p = rows == p[None]
+        row_p = jnp.sum(jnp.where(at_p[:, None], aug, 0.0), axis=0)  # (n + 1, ...)
+        row_k = jax.lax.dynamic_index_in_dim(aug, k, axis=0, keepdims=False)
+        aug = jnp.where(at_p[:, None], row_k[None], aug)  # swap rows k and p
+        aug = jnp.where((rows == k)[:, None], row_p[None], aug)
+        pivot = jax.lax.dynamic_index_in_dim(row_p, k, axis=0, keepdims=False)
+        col = jax.lax.dynamic_index_in_dim(aug, k, axis=1, keepdims=False)
+        factor = jnp.where(rows > k, col / pivot[None], 0.0)
+        return aug - factor[:, None] * row_p[None]
+
+    def substitute(i, x):
+        k = n - 1 - i
+        row = jax.lax.dynamic_index_in_dim(aug, k, axis=0, keepdims=False)  # (n + 1, ...)
+        # x is still 0 at k and before it, so the sum runs over the solved unknowns only.
+        done = jnp.sum(row[:n] * x, axis=0)
+        pivot = jax.lax.dynamic_index_in_dim(row, k, axis=0, keepdims=False)
+        return jnp.where(rows == k, ((row[n] - done) / pivot)[None], x)
+
+    aug = jax.lax.fori_loop(0, n, eliminate, aug)
+    return jax.lax.fori_loop(0, n, substitute, jnp.zeros_like(b))
 
 
 def lead_argmax(x: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -146,17 +146,20 @@ def _normalised_model(problems: SegmentProblem, n: int, pieces: int, dtype) -> _
 def _objective_parts(objective, n: int, pieces: int):
     """Fitness of one particle in normalised units and its factor to physical units.
 
-    Returns (primary, to_physical, secondary): primary(a, b) of the rows' absolute values `a`
-    (a list, `_bernstein.affine_rows`) and a thunk `b` giving the coefficients as a list;
-    secondary(b) the tie-break term (None for the integral objectives).
+    Returns (primary, to_physical, secondary): primary(a, b) of the absolute hull rows `a`
+    (R,) and a thunk `b` giving the (n + 1,) coefficients; secondary(b) the tie-break term
+    (None for the integral objectives).
     """
     lay = _layout(n, pieces)
     gram_a = bz.gram_matrix(n)
     deriv = bz.derivative_matrix(n)
     gram_j = deriv.T @ bz.gram_matrix(n - 1) @ deriv
+    # The rows of one kind are contiguous (acceleration, velocity, jerk; `_layout`).
+    bounds = {k: np.flatnonzero(lay.kind == k)[[0, -1]] + (0, 1) for k in (0, 2)}
 
     def peak_of(a, which):
-        return bz.running_max([x for x, k in zip(a, lay.kind, strict=True) if k == which])
+        lo, hi = bounds[which]
+        return jnp.max(a[lo:hi])
 
     def rms(g):
         # max(., 0): rounding must not take the square root of a tiny negative number.
@@ -197,7 +200,7 @@ def _swarm_tile(problems, key, index_offset, objective_data, *, degree, objectiv
         user = objective
 
         def objective_fn(a, b, m, prob, data):
-            return user(jnp.stack(b(), axis=-1) * m.scale, prob, data)
+            return user(b() * m.scale, prob, data)
 
         def to_physical(m):
             return jnp.ones_like(m.scale)
@@ -210,19 +213,21 @@ def _swarm_tile(problems, key, index_offset, objective_data, *, degree, objectiv
             return primary(a, b)
 
     def fitness(z, args):
-        # One particle: hull rows h = h0 + M z and coefficients b = bp + N z.
+        # One particle: hull rows h = h0 + M z and coefficients b = bp + N z, each a sum over
+        # the d free coordinates of (R,) vectors (`_bernstein._matvec`): a few elementwise
+        # operations, whatever the degree and number of rows.
         m, prob, data = args
-        a = [jnp.abs(x) for x in bz.affine_rows(null_hull, z, m.h0)]
+        a = jnp.abs(m.h0 + bz._matvec(null_hull, z))
 
         def b():
-            return bz.affine_rows(lay.null, z, m.bp)
+            return m.bp + bz._matvec(lay.null, z)
 
         f = objective_fn(a, b, m, prob, data)
         if secondary is not None and tie_break > 0:
             # Tie-break: among trajectories of (nearly) equal peak prefer the smallest RMS value.
             f = f + tie_break * secondary(b)
         # Relative violation max_r |h_r| / limit_r - 1, clipped at 0 (the limits of Eq. 40-41).
-        ratio = bz.running_max([x * m.inv_limit[..., r] for r, x in enumerate(a)])
+        ratio = jnp.max(a * m.inv_limit)
         violation = jnp.maximum(ratio - 1.0, 0.0)
         return f, violation
 
@@ -266,11 +271,11 @@ def objective_value(problems, coeffs, cert, objective, objective_data):
         return cert.peak_jerk
     gram = bz.gram_matrix(n)
     if objective == "acceleration_squared":  # integral of a^2 dt = T c'Gc
-        return problems.duration * bz.quadratic_form(gram, [coeffs[:, k] for k in range(n + 1)])
+        return problems.duration * bz.quadratic_form(gram, coeffs)
     # jerk_squared: integral of (da/dtau / T)^2 T dtau = c'D'GDc / T
     deriv = bz.derivative_matrix(n)
     gram_j = deriv.T @ bz.gram_matrix(n - 1) @ deriv
-    return bz.quadratic_form(gram_j, [coeffs[:, k] for k in range(n + 1)]) / problems.duration
+    return bz.quadratic_form(gram_j, coeffs) / problems.duration
 
 
 def _where_rows(take, a, b):
@@ -403,14 +408,14 @@ def _plan_flat_impl(
     return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
 
 
-# XLA:CPU (jaxlib 0.10) ran the swarm's fitness kernels faster with its legacy emitters than
-# with the newer fusion emitters, and the exact solve slower (one profiling run, tile of 512,
-# float32, 2-core CPU, not a committed benchmark: swarm 73 against 106 ms, exact 165 against
-# 139 ms); on the CPU a tile programme in which the swarm runs is compiled with the legacy
-# ones. The plain programme, without options, is what other backends and a caller's own
-# `jax.jit` compile (XLA takes compiler options at the top level only); both give the same
-# plans to rounding (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the
-# two).
+# XLA:CPU (jaxlib 0.10) runs the swarm's fitness faster with its legacy emitters than with the
+# newer fusion emitters, and the exact solve slower (profiling runs, tile of 512, float32,
+# 2-core CPU, not committed benchmarks: swarm of 16 x 50, 110 against 124 ms; exact 165
+# against 139 ms). On the CPU the tile programme of solver="swarm" is compiled with the legacy
+# ones; "swarm+exact" (8 swarm iterations) and "exact" use the fusion emitters. The plain
+# programme, without options, is what other backends and a caller's own `jax.jit` compile
+# (XLA takes compiler options at the top level only); both give the same plans to rounding
+# (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two).
 _SWARM_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _TILE_STATIC = ("tile", *_STATIC)
 
@@ -428,21 +433,55 @@ _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
 def _cpu_options(solver: str) -> dict | None:
     """Compiler options of a tile programme on the CPU backend (see `_SWARM_CPU_OPTIONS`)."""
-    return _SWARM_CPU_OPTIONS if "swarm" in solver else None
+    return _SWARM_CPU_OPTIONS if solver == "swarm" else None
+
+
+def _trace_context():
+    """The configuration a jitted call is keyed on in this thread (None where unknown)."""
+    try:
+        from jax._src import config as _config
+
+        return _config.trace_context()
+    except Exception:  # a JAX without it: tiles run in the calling thread
+        return None
+
+
+_WARM: set = set()  # tile programmes this process has called (`_signature`)
+
+
+def _signature(args, options, tile: int, static: dict):
+    """What a tile programme is compiled for: its options, statics and argument types."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    avals = tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
+    return (options is None, jax.default_backend(), tile, tuple(sorted(static.items())), tree,
+            avals)  # fmt: skip
+
+
+def _tile_workers(count: int) -> int:
+    """Threads that run the tiles of one call on the CPU: one per core, at most one per tile.
+
+    One tile programme keeps about one core busy (its kernels are small and sequential), so
+    the tiles of a call run side by side, one thread per core. Each tile is the same compiled
+    programme on its own rows, so the plans do not depend on the threads (bitwise).
+    """
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(count, cores or 1))
 
 
 def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     """Plan (B,) segments, B a multiple of `tile`.
 
-    Called with concrete arrays, each tile is one call of the compiled tile programme
-    (dispatched asynchronously), so one programme per tile size serves every batch size.
+    Called with concrete arrays, each tile is one call of the compiled tile programme, so one
+    programme per tile size serves every batch size. On the CPU the tiles after the first run
+    in `_tile_workers` threads (on other backends they are dispatched asynchronously in turn).
     Inside a caller's transformation (jit, vmap, grad) the tiles run as a `lax.map`.
 
-    Tiles are not run side by side in threads on the CPU, although one tile keeps only about
-    one core busy: two concurrent executions on XLA:CPU's intra-op pool (jaxlib 0.10) can
-    deadlock, each waiting on the pool inside LAPACK's batched LU (`kn.solve_small`), seen in
-    float64 at 1,000 segments. Before it was taken out it gave 1.6-3x the throughput in
-    profiling runs (not a committed benchmark).
+    The tile programmes contain no custom calls (the small solves are plain `jnp`,
+    `_kernels.solve_small`): an earlier batched LAPACK LU waited on XLA:CPU's intra-op pool
+    from inside a kernel, and two tiles run side by side could deadlock on it (seen in float64
+    at 1,000 segments). tests/test_core.py runs that case in threads.
     """
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
@@ -473,7 +512,31 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     call = _aot.tile_call(_tile_impl, options, first, tile, static)
     if call is None:
         call = functools.partial(fn, tile=tile, **static)
-    parts = [call(*(first if start == 0 else tile_args(start))) for start in range(0, batch, tile)]
+    starts = list(range(0, batch, tile))
+    workers = _tile_workers(len(starts)) if cpu else 1
+    context = _trace_context() if workers > 1 else None
+    if context is None:
+        parts = [call(*(first if s == 0 else tile_args(s))) for s in starts]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        signature = _signature(first, options, tile, static)
+        parts = []
+        if signature not in _WARM:
+            parts.append(call(*first))  # traces and compiles once, in this thread
+            starts = starts[1:]
+        _WARM.add(signature)
+
+        def run(start):
+            # A thread keyed differently (a caller's thread-local configuration) would trace
+            # again under other settings: such a tile runs in the calling thread instead.
+            if _trace_context() != context:
+                return None
+            return jax.block_until_ready(call(*tile_args(start)))
+
+        with ThreadPoolExecutor(workers, thread_name_prefix="jaxqpso-tile") as pool:
+            done = list(pool.map(run, starts))
+        parts += [call(*tile_args(s)) if r is None else r for s, r in zip(starts, done, strict=True)]
     if len(parts) == 1:
         return parts[0]
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)

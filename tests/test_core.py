@@ -5,6 +5,8 @@ dense evaluation (40,001 points), the exact solver against HiGHS on a dense-grid
 degree (1,001 points, `reference.sampled_lp`), gradients against central finite differences.
 """
 
+import os
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -258,6 +260,42 @@ def test_plans_agree_across_batch_sizes_and_tiles():
             np.asarray(b.peak_acceleration)[~differ],
             rtol=5e-3,
         )
+
+
+def test_tiles_run_in_threads_give_the_same_bits(monkeypatch, x64):
+    """On the CPU the tiles of one call run in threads (`_segment._tile_workers`): the plans
+    are bitwise those of running the tiles one after another in the calling thread. float64,
+    several tiles in flight: where a batched LAPACK LU once deadlocked two tiles."""
+    from jaxqpso import _segment
+
+    ps = reference.random_problems(9, 200)
+    p = _problem(ps, jnp.float64)
+    kw = dict(key=jax.random.key(0), solver="exact", tile=64)
+    threaded = plan_segments(p, **kw)
+    assert _segment._tile_workers(3) == min(3, len(os.sched_getaffinity(0)))
+    monkeypatch.setattr(_segment, "_tile_workers", lambda count: 1)
+    serial = plan_segments(p, **kw)
+    for a, b in zip(jax.tree_util.tree_leaves(threaded), jax.tree_util.tree_leaves(serial),
+                    strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_small_solve_against_numpy(x64):
+    """`_kernels.solve_small` (batch-minor LU with partial pivoting) against NumPy's LAPACK
+    solve, on systems whose rows span six orders of magnitude and on ones that need pivoting
+    (a zero leading entry); float64 to 1e-9 relative, and an exactly singular system (a zero
+    column) is not finite."""
+    rng = np.random.default_rng(3)
+    n, batch = 12, 40
+    a = rng.standard_normal((batch, n, n)) * np.logspace(-3, 3, n)[None, :, None]
+    a[:, 0, 0] = 0.0
+    b = rng.standard_normal((batch, n))
+    a[-1, :, 4] = 0.0  # a zero column: exactly singular
+    x = np.asarray(kn.solve_small(jnp.asarray(np.moveaxis(a, 0, -1)), jnp.asarray(b.T))).T
+    ref = np.linalg.solve(a[:-1], b[:-1, :, None])[..., 0]
+    err = np.abs(x[:-1] - ref).max(axis=1) / np.abs(ref).max(axis=1)
+    assert err.max() < 1e-9
+    assert not np.all(np.isfinite(x[-1]))
 
 
 def test_single_segment_and_float32_float64_agree(x64):
