@@ -536,7 +536,8 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
 
         with ThreadPoolExecutor(workers, thread_name_prefix="jaxqpso-tile") as pool:
             done = list(pool.map(run, starts))
-        parts += [call(*tile_args(s)) if r is None else r for s, r in zip(starts, done, strict=True)]
+        parts += [call(*tile_args(s)) if r is None else r
+                  for s, r in zip(starts, done, strict=True)]  # fmt: skip
     if len(parts) == 1:
         return parts[0]
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)
