@@ -12,8 +12,11 @@ Each measurement runs in a fresh process (compile time and peak RSS are per proc
 * `jax.grad` of the summed certified peak over 1,000 plans (float64, solver="exact") against
   planning them (best of 3 each).
 
-Usage: python bench/core_speed.py [--batch 10000]
-Writes bench/results/core_speed.json and core_speed.md.
+Usage: python bench/core_speed.py [--batch 10000] [--baseline REV]
+Writes bench/results/core_speed.json and core_speed.md. With `--baseline REV` the throughput,
+first-call and latency tasks also run on that git revision of this repository (exported with
+`git archive`, imported through PYTHONPATH) in the same run, since this machine's speed varies
+from day to day by more than most changes.
 """
 
 from __future__ import annotations
@@ -143,13 +146,40 @@ def task_gradient(batch):
     return {"batch": batch, "plan_s": t_plan, "grad_s": t_grad, "ratio": t_grad / t_plan}
 
 
-def _sub(name, *args):
+def _sub(name, *args, tree=None):
+    """One task in a fresh process; with `tree`, importing jaxqpso from that source tree."""
     cmd = [sys.executable, __file__, "--task", name, *map(str, args)]
     env = dict(os.environ, JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", ""))
+    if tree is not None:
+        env["PYTHONPATH"] = os.pathsep.join([tree, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
     rec = json.loads(out.stdout.strip().splitlines()[-1])
-    print(name, args, rec, flush=True)
+    print(name, args, "baseline" if tree else "", rec, flush=True)
     return rec
+
+
+def _baseline(commit: str, batch: int) -> dict:
+    """Throughput, first calls and latency of `commit` (a git revision of this repository),
+    measured in this run: the machine's speed varies from day to day, a comparison holds only
+    within one run."""
+    import tempfile
+
+    root = Path(__file__).resolve().parent.parent
+    full = subprocess.run(["git", "-C", str(root), "rev-parse", commit], capture_output=True,
+                          text=True, check=True).stdout.strip()  # fmt: skip
+    with tempfile.TemporaryDirectory() as tree:
+        archive = subprocess.run(["git", "-C", str(root), "archive", full], capture_output=True,
+                                 check=True).stdout  # fmt: skip
+        subprocess.run(["tar", "-x", "-C", tree], input=archive, check=True)
+        return {
+            "commit": full,
+            "throughput": [_sub("throughput", m, batch, tree=tree) for m in MODES],
+            "first_call": [_sub("first_call", d, tree=tree) for d in (10, 12)],
+            "latency": _sub("latency", tree=tree),
+        }
+
+
+MODES = ("exact", "swarm+exact", "swarm")
 
 
 def main():
@@ -157,6 +187,8 @@ def main():
     ap.add_argument("--batch", type=int, default=10_000)
     ap.add_argument("--task", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--out", default="core_speed")
+    ap.add_argument("--baseline", help="a git revision to measure alongside (throughput, "
+                    "first calls, latency)")  # fmt: skip
     args = ap.parse_args()
     if args.task:
         name, *rest = args.task
@@ -176,13 +208,13 @@ def main():
         "jaxlib": jaxlib.__version__,
         "dtype": "float32 (gradient: float64)",
     }
-    res["throughput"] = [
-        _sub("throughput", m, args.batch) for m in ("exact", "swarm+exact", "swarm")
-    ]
+    res["throughput"] = [_sub("throughput", m, args.batch) for m in MODES]
     res["ruckig_fixed_duration"] = _sub("ruckig", args.batch)
     res["first_call"] = [_sub("first_call", d) for d in (10, 12)]
     res["latency"] = _sub("latency")
     res["gradient"] = _sub("gradient", 1000)
+    if args.baseline:
+        res["baseline"] = _baseline(args.baseline, args.batch)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.out}.json").write_text(json.dumps(res, indent=2) + "\n")
     rk = res["ruckig_fixed_duration"]["segments_per_s"]
@@ -205,6 +237,24 @@ def main():
         f"One segment per call: {res['latency']['one_segment_ms_median']:.2f} ms (median).",
         f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them.",
     ]
+    if args.baseline:
+        base = res["baseline"]
+        lines += [
+            "",
+            f"Baseline measured in the same run: commit {base['commit'][:7]}.",
+            "",
+            "| | baseline | this tree |",
+            "|---|---|---|",
+        ]
+        for b, t in zip(base["throughput"], res["throughput"], strict=True):
+            lines.append(f"| {t['mode']}, segments/s | {b['segments_per_s']:,.0f} | "
+                         f"{t['segments_per_s']:,.0f} |")  # fmt: skip
+        for b, t in zip(base["first_call"], res["first_call"], strict=True):
+            lines.append(f"| first call, degree {t['degree']}, s | {b['first_call_s']:.1f} | "
+                         f"{t['first_call_s']:.1f} |")  # fmt: skip
+        lines.append(f"| one segment per call, ms | "
+                     f"{base['latency']['one_segment_ms_median']:.2f} | "
+                     f"{res['latency']['one_segment_ms_median']:.2f} |")  # fmt: skip
     (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
 
 
