@@ -741,7 +741,9 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     )
     pivots = st.pivots
     if settings.fine_grid:
-        fine = layout(lay.d + 3, settings.fine_grid)
+        # The same degree and free coefficients on a finer grid (d = degree - 5 with fixed
+        # boundary jerks, degree - 3 otherwise).
+        fine = layout(lay.m - 1, settings.fine_grid, jerk_ends=lay.d == lay.m - 6)
         fine_offsets = grid_offsets(fine, prob)
         st = refine(lay, prob, st)
         st = _pivot_loop(

@@ -323,6 +323,15 @@ def test_boundary_jerk_is_met_and_paths_can_be_c3(x64):
     np.testing.assert_allclose(got[..., 0], np.asarray(j0), rtol=1e-9)
     np.testing.assert_allclose(got[..., 1], -np.asarray(j0), rtol=1e-9)
     assert bool(jnp.all(seg.feasible))
+    # With a second, finer grid stage (ExchangeSettings.fine_grid) too: its layout keeps the
+    # two coefficients the end jerks fix.
+    from jaxqpso import ExchangeSettings
+
+    fine = plan_segments(probs, key=jax.random.key(0), boundary_jerk=(j0, -j0), tile=8,
+                         exact=ExchangeSettings(fine_grid=64))  # fmt: skip
+    got = end_jerks(c3._replace(coeffs=fine.coeffs))
+    np.testing.assert_allclose(got[..., 0], np.asarray(j0), rtol=1e-9)
+    assert bool(jnp.all(fine.feasible))
     too_big = (-j0).at[2, 1].set(2 * probs.jmax[2, 1])
     with pytest.raises(ValueError, match=r"boundary_jerk.j1\[2, 1\]: \|j1\| = 80 exceeds"):
         plan_segments(probs, key=jax.random.key(0), boundary_jerk=(j0, too_big), tile=8)
