@@ -7,8 +7,8 @@ Each measurement runs in a fresh process (compile time and peak RSS are per proc
 * ruckig at the fixed duration, one segment at a time from Python floats (numpy scalars make
   its binding ~100x slower), in the same run;
 * first call in a fresh process on 10 segments (compile + run), at the default degree and at
-  degree 12, with the process's peak RSS;
-* one segment per call after warm-up (median of 50 calls);
+  degree 12, with the process's peak RSS; the better of 2 processes;
+* one segment per call after warm-up (median of 50 calls); the best of 3 processes;
 * `jax.grad` of the summed certified peak over 1,000 plans (float64, solver="exact") against
   planning them (best of 3 each).
 
@@ -158,25 +158,25 @@ def _sub(name, *args, tree=None):
     return rec
 
 
-def _baseline(commit: str, batch: int) -> dict:
-    """Throughput, first calls and latency of `commit` (a git revision of this repository),
-    measured in this run: the machine's speed varies from day to day, a comparison holds only
-    within one run."""
-    import tempfile
-
+def _export(commit: str, folder: str) -> str:
+    """`commit` (a git revision of this repository) exported into `folder`; its full hash."""
     root = Path(__file__).resolve().parent.parent
     full = subprocess.run(["git", "-C", str(root), "rev-parse", commit], capture_output=True,
                           text=True, check=True).stdout.strip()  # fmt: skip
-    with tempfile.TemporaryDirectory() as tree:
-        archive = subprocess.run(["git", "-C", str(root), "archive", full], capture_output=True,
-                                 check=True).stdout  # fmt: skip
-        subprocess.run(["tar", "-x", "-C", tree], input=archive, check=True)
-        return {
-            "commit": full,
-            "throughput": [_sub("throughput", m, batch, tree=tree) for m in MODES],
-            "first_call": [_sub("first_call", d, tree=tree) for d in (10, 12)],
-            "latency": _sub("latency", tree=tree),
-        }
+    archive = subprocess.run(["git", "-C", str(root), "archive", full], capture_output=True,
+                             check=True).stdout  # fmt: skip
+    subprocess.run(["tar", "-x", "-C", folder], input=archive, check=True)
+    return full
+
+
+def _alternating(trees: dict, name: str, *args, repeats: int = 1, best=min, field=None):
+    """`name` run `repeats` times per tree, the trees taking turns (so that a slow spell of the
+    machine falls on both alike); per tree the best record by `field`."""
+    runs = {label: [] for label in trees}
+    for _ in range(repeats):
+        for label, tree in trees.items():
+            runs[label].append(_sub(name, *args, tree=tree))
+    return {label: best(recs, key=lambda r: r[field]) for label, recs in runs.items()}
 
 
 MODES = ("exact", "swarm+exact", "swarm")
@@ -208,13 +208,31 @@ def main():
         "jaxlib": jaxlib.__version__,
         "dtype": "float32 (gradient: float64)",
     }
-    res["throughput"] = [_sub("throughput", m, args.batch) for m in MODES]
-    res["ruckig_fixed_duration"] = _sub("ruckig", args.batch)
-    res["first_call"] = [_sub("first_call", d) for d in (10, 12)]
-    res["latency"] = _sub("latency")
-    res["gradient"] = _sub("gradient", 1000)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        trees = {"this": None}
+        if args.baseline:
+            trees["baseline"] = folder
+            res["baseline"] = {"commit": _export(args.baseline, folder)}
+        per = {label: {"throughput": [], "first_call": []} for label in trees}
+        for m in MODES:
+            got = _alternating(trees, "throughput", m, args.batch, best=max,
+                               field="segments_per_s")  # fmt: skip
+            for label, rec in got.items():
+                per[label]["throughput"].append(rec)
+        for d in (10, 12):
+            got = _alternating(trees, "first_call", d, repeats=2, field="first_call_s")
+            for label, rec in got.items():
+                per[label]["first_call"].append(rec)
+        got = _alternating(trees, "latency", repeats=3, field="one_segment_ms_median")
+        for label, rec in got.items():
+            per[label]["latency"] = rec
+    res.update(per["this"])
     if args.baseline:
-        res["baseline"] = _baseline(args.baseline, args.batch)
+        res["baseline"].update(per["baseline"])
+    res["ruckig_fixed_duration"] = _sub("ruckig", args.batch)
+    res["gradient"] = _sub("gradient", 1000)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.out}.json").write_text(json.dumps(res, indent=2) + "\n")
     rk = res["ruckig_fixed_duration"]["segments_per_s"]
