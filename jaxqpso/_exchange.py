@@ -486,8 +486,10 @@ def polish(lay: Layout, coef, tau, sgn, steps: int):
     hw = lay.half_width
     lo = jnp.clip(tau - hw, 0.0, 1.0)
     hi = jnp.clip(tau + hw, 0.0, 1.0)
-
-    def step(_, tau):
+    # Unrolled: the polish runs inside every pivot of the continuous exchange, and as a
+    # `fori_loop` its trips cost ~1.5 ms more per one-segment call on XLA:CPU (tile of 8,
+    # profiling run) for ~0.4 s less compile.
+    for _ in range(steps):
         d1, d2 = _evaluate(lay, coef, tau, (1, 2))
         curv = sgn * d2
         newton = -d1 / jnp.where(curv < 0, d2, 1.0)
@@ -495,10 +497,8 @@ def polish(lay: Layout, coef, tau, sgn, steps: int):
         # its limit with zero slope, say) step into the interval.
         up = jnp.sign(sgn * d1)
         up = jnp.where(up == 0, jnp.where(tau < 0.5, 1.0, -1.0), up)
-        return jnp.clip(tau + jnp.where(curv < 0, newton, up * hw), lo, hi)
-
-    # A loop rather than unrolled steps: each call site traces and compiles one step.
-    return jax.lax.fori_loop(0, steps, step, tau)
+        tau = jnp.clip(tau + jnp.where(curv < 0, newton, up * hw), lo, hi)
+    return tau
 
 
 def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
