@@ -93,6 +93,12 @@ class Layout(NamedTuple):
     starts: tuple  # three (fam (k,), tau (k,), sgn (k,), y_acc (k,), y_jerk (k,), binv (k, k))
 
 
+def fine_layout(lay: Layout, grid: int) -> Layout:
+    """`lay`'s degree and free coefficients on another grid: d = degree - 5 where the boundary
+    jerks are fixed, degree - 3 otherwise (the second grid stage, `fine_grid`)."""
+    return layout(lay.m - 1, grid, jerk_ends=lay.d == lay.m - 6)
+
+
 def chebyshev_points(g: int) -> np.ndarray:
     """g Chebyshev-Lobatto points on [0, 1], ends included."""
     return (1.0 - np.cos(np.pi * np.arange(g) / (g - 1))) / 2.0
@@ -741,9 +747,7 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     )
     pivots = st.pivots
     if settings.fine_grid:
-        # The same degree and free coefficients on a finer grid (d = degree - 5 with fixed
-        # boundary jerks, degree - 3 otherwise).
-        fine = layout(lay.m - 1, settings.fine_grid, jerk_ends=lay.d == lay.m - 6)
+        fine = fine_layout(lay, settings.fine_grid)
         fine_offsets = grid_offsets(fine, prob)
         st = refine(lay, prob, st)
         st = _pivot_loop(

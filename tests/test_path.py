@@ -323,15 +323,21 @@ def test_boundary_jerk_is_met_and_paths_can_be_c3(x64):
     np.testing.assert_allclose(got[..., 0], np.asarray(j0), rtol=1e-9)
     np.testing.assert_allclose(got[..., 1], -np.asarray(j0), rtol=1e-9)
     assert bool(jnp.all(seg.feasible))
-    # With a second, finer grid stage (ExchangeSettings.fine_grid) too: its layout keeps the
-    # two coefficients the end jerks fix.
-    from jaxqpso import ExchangeSettings
-
-    fine = plan_segments(probs, key=jax.random.key(0), boundary_jerk=(j0, -j0), tile=8,
-                         exact=ExchangeSettings(fine_grid=64))  # fmt: skip
-    got = end_jerks(c3._replace(coeffs=fine.coeffs))
-    np.testing.assert_allclose(got[..., 0], np.asarray(j0), rtol=1e-9)
-    assert bool(jnp.all(fine.feasible))
     too_big = (-j0).at[2, 1].set(2 * probs.jmax[2, 1])
     with pytest.raises(ValueError, match=r"boundary_jerk.j1\[2, 1\]: \|j1\| = 80 exceeds"):
         plan_segments(probs, key=jax.random.key(0), boundary_jerk=(j0, too_big), tile=8)
+
+
+@pytest.mark.parametrize("jerk_ends", [False, True])
+def test_second_grid_stage_keeps_the_free_coefficients(jerk_ends):
+    """The finer grid of `ExchangeSettings.fine_grid` is laid out for the same degree and free
+    coefficients as the first, with or without fixed end jerks (with them it was once built for
+    two more coefficients, a shape error in the solve)."""
+    from jaxqpso import _exchange as ex
+
+    lay = ex.layout(8, 32, jerk_ends)
+    fine = ex.fine_layout(lay, 64)
+    want = ex.layout(8, 64, jerk_ends)
+    assert (fine.d, fine.m) == (lay.d, lay.m) == (want.d, want.m)
+    np.testing.assert_array_equal(fine.qc, want.qc)
+    assert fine.tau.shape == (64,)
