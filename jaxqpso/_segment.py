@@ -481,7 +481,8 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     The tile programmes contain no custom calls (the small solves are plain `jnp`,
     `_kernels.solve_small`): an earlier batched LAPACK LU waited on XLA:CPU's intra-op pool
     from inside a kernel, and two tiles run side by side could deadlock on it (seen in float64
-    at 1,000 segments). tests/test_core.py runs that case in threads.
+    at 1,000 segments). tests/test_core.py runs float64 tiles in threads and compares them with
+    tiles run in turn.
     """
     leaves = jax.tree_util.tree_leaves((problems, key, index_offset, objective_data))
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
@@ -809,15 +810,8 @@ def plan_segments(
         jerk_ends=boundary_jerk is not None,
     )
     if sharding is None and boundary_jerk is None:
-        # Flatten, pad, plan and cut back in two small compiled calls around the tiles: one
-        # segment per call would otherwise spend most of its time in ~50 eager operations.
-        tile = _checked_tile(tile)
-        count = int(np.prod(batch, dtype=np.int64))
-        size = padded_size(count, tile)
-        dtype = jnp.dtype(float_dtype(problems))
-        padded, data = _flat_padded(problems, objective_data, dtype=dtype, shape=batch, size=size)
-        plan = _plan_flat(padded, key, index_offset, data, tile=tile, **static)
-        return _cut_back(plan, count=count, shape=batch)
+        return plan_flat(problems, key, index_offset, objective_data, tile=tile, shape=batch,
+                         **static)  # fmt: skip
     problems = problems.broadcast()
     if boundary_jerk is not None:
         objective_data = _boundary_jerk_data(boundary_jerk, problems, check)
@@ -881,22 +875,31 @@ def _boundary_jerk_data(boundary_jerk, problems: SegmentProblem, check: bool) ->
 
 
 def _checked_tile(tile) -> int:
-    """A valid `tile` argument as the tile size planned: an integer >= 1, and 1 runs as 2 (with
-    every batch axis of size 1, XLA:CPU (jaxlib 0.10) exhausts memory compiling the
-    row-unrolled swarm fitness and the process is killed)."""
+    """A valid `tile` argument as the tile size planned: an integer >= 1, and 1 runs as 2.
+
+    With every batch axis of size 1, XLA:CPU (jaxlib 0.10) once exhausted memory compiling the
+    swarm fitness of that time, unrolled per hull row, and the process was killed. The fitness
+    is no longer unrolled; tile 1 still runs as 2, which gives the same plans
+    (tests/test_segment.py::test_tile_one_runs_as_tile_two), and whether tile 1 itself would
+    compile now is not tested."""
     if not (isinstance(tile, int) and tile >= 1):
         raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
     return max(tile, 2)
 
 
-def plan_flat(problems, key, index_offset, data, *, tile: int, **static) -> SegmentPlan:
-    """Plan (B,) segments on one device: pad to whole tiles (`padded_size`), plan, drop the pads."""
+def plan_flat(
+    problems, key, index_offset, data, *, tile: int, shape: tuple | None = None, **static
+) -> SegmentPlan:
+    """Plan segments on one device: broadcast to the batch `shape` and flatten (None: the
+    problems are (B,) already), pad to whole tiles (`padded_size`), plan, drop the pads and
+    restore `shape`. The reshaping runs as two small compiled calls around the tiles
+    (`_flat_padded`, `_cut_back`): one segment per call would otherwise spend most of its time
+    in ~50 eager operations."""
     tile = _checked_tile(tile)
-    count = problems.duration.shape[0]
+    shape = problems.duration.shape if shape is None else shape
+    count = int(np.prod(shape, dtype=np.int64))
     size = padded_size(count, tile)
-    padded = SegmentProblem(*(_pad_rows(f, size) for f in problems))
-    data = jax.tree_util.tree_map(lambda x: _pad_rows(x, size), data)
-    plan = _plan_flat(padded, key, jnp.asarray(index_offset, jnp.uint32), data, tile=tile, **static)
-    if size == count:
-        return plan
-    return jax.tree_util.tree_map(lambda x: x[:count], plan)
+    dtype = jnp.dtype(float_dtype(problems))
+    padded, data = _flat_padded(problems, data, dtype=dtype, shape=shape, size=size)
+    plan = _plan_flat(padded, key, index_offset, data, tile=tile, **static)
+    return _cut_back(plan, count=count, shape=shape)
