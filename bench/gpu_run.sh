@@ -10,8 +10,8 @@
 # ("jax[cuda12]", no system CUDA toolkit needed) and this package with the bench extras, prints
 # the devices JAX sees, and runs bench/core_speed.py, the same benchmark as on the CPU. The
 # kernels (`jaxqpso._kernels`) are plain jnp on every backend; on a GPU the tile programmes
-# compile without the XLA:CPU emitter option that the swarm's programmes use on the CPU. The result files record the device, jax and jaxlib
-# versions, dtype and batch.
+# compile without the XLA:CPU emitter option that solver="swarm" uses on the CPU. The result
+# files record the device, jax and jaxlib versions, dtype and batch.
 #
 # Environment: PYTHON (default python3), VENV (default .venv-gpu), SUFFIX (result file suffix,
 # default _gpu). Offline machines: set PIP_FIND_LINKS to a wheel directory and PIP_NO_INDEX=1.

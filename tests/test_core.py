@@ -265,7 +265,8 @@ def test_plans_agree_across_batch_sizes_and_tiles():
 def test_tiles_run_in_threads_give_the_same_bits(monkeypatch, x64):
     """On the CPU the tiles of one call run in threads (`_segment._tile_workers`): the plans
     are bitwise those of running the tiles one after another in the calling thread. float64,
-    several tiles in flight: where a batched LAPACK LU once deadlocked two tiles."""
+    several tiles in flight, as when a batched LAPACK LU once deadlocked two tiles (1,000
+    segments, tiles of 512)."""
     from jaxqpso import _segment
 
     ps = reference.random_problems(9, 200)

@@ -198,7 +198,8 @@ def test_ten_thousand_segments_in_one_call():
     ps, _ = _problem_set()
     idx = np.arange(10_000) % COUNT
     prob = SegmentProblem(*(jnp.asarray(ps[f][idx], jnp.float32) for f in reference.FIELDS))
-    # The defaults: the tile programme of test_reliability's random verification (one compile).
+    # The defaults: the tile programme test_reliability's random verification compiles too, so
+    # the suite's shared compilation cache can serve one from the other.
     plan = plan_segments(prob, key=jax.random.key(0))
     assert plan.coeffs.shape == (10_000, DEGREE + 1)
     assert np.all(np.isfinite(np.asarray(plan.coeffs)))
