@@ -473,17 +473,25 @@ def family_coefs(lay: Layout, prob: Problem, x: jax.Array) -> list[jax.Array]:
     return [(prob.coef[f] + kn.cmv(lay.qc[f], z)) * prob.scale[f] for f in range(3)]
 
 
-def _evaluate(lay: Layout, coef, tau, orders):
-    """Values (and tau-derivatives) of per-candidate polynomials coef (m + 1, C, B) at tau."""
-    out = []
-    for order in orders:
-        c = coef if order == 0 else kn.cmv(lay.dq1 if order == 1 else lay.dq2, coef)
-        out.append(kn.dot(bz.basis_values(lay.m - order, tau), c))
-    return out
+def candidate_polys(lay: Layout, coefs: list[jax.Array], fam: jax.Array) -> tuple:
+    """Per-candidate polynomials of families `fam` (C, B) and their first two tau-derivatives:
+    ((m + 1, C, B), (m, C, B), (m - 1, C, B)).
+
+    The derivative coefficients are computed once per family and then selected: a polish step
+    evaluates them for every candidate, and there are ~4 times more candidates than families.
+    """
+    orders = [coefs, [kn.cmv(lay.dq1, c) for c in coefs], [kn.cmv(lay.dq2, c) for c in coefs]]
+    return tuple(_select(fam[None], [c[:, None] for c in per]) for per in orders)
 
 
-def polish(lay: Layout, coef, tau, sgn, steps: int):
-    """Times of the maxima of sgn * coef near tau, within tau -+ the polish bracket.
+def _evaluate(lay: Layout, polys: tuple, tau, orders):
+    """Values (and tau-derivatives) of per-candidate polynomials (`candidate_polys`) at tau."""
+    return [kn.dot(bz.basis_values(lay.m - order, tau), polys[order]) for order in orders]
+
+
+def polish(lay: Layout, polys: tuple, tau, sgn, steps: int):
+    """Times of the maxima of sgn * p near tau, within tau -+ the polish bracket, for the
+    per-candidate polynomials p (`candidate_polys`).
 
     Newton's method on the derivative where the curvature is negative, a step of the bracket's
     width in the ascent direction otherwise; every iterate is clipped to the bracket, so a
@@ -496,7 +504,7 @@ def polish(lay: Layout, coef, tau, sgn, steps: int):
     # `fori_loop` its trips cost ~1.5 ms more per one-segment call on XLA:CPU (tile of 8,
     # profiling run) for ~0.4 s less compile.
     for _ in range(steps):
-        d1, d2 = _evaluate(lay, coef, tau, (1, 2))
+        d1, d2 = _evaluate(lay, polys, tau, (1, 2))
         curv = sgn * d2
         newton = -d1 / jnp.where(curv < 0, d2, 1.0)
         # Ascent direction; at a stationary point that is not a maximum (a boundary state at
@@ -528,10 +536,9 @@ def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
     fam = jnp.concatenate([jnp.stack(gfam), jnp.where(poly, st.fam, ACC)], axis=0)
     tau = jnp.concatenate([jnp.stack(gtau), st.tau], axis=0)
     sgn = jnp.concatenate([jnp.stack(gsgn), st.sgn], axis=0)
-    coefs = family_coefs(lay, prob, x)
-    coef = _select(fam[None], [c[:, None] for c in coefs])  # (m + 1, C, B)
-    tau = polish(lay, coef, tau, sgn, steps)
-    (val,) = _evaluate(lay, coef, tau, (0,))
+    polys = candidate_polys(lay, family_coefs(lay, prob, x), fam)
+    tau = polish(lay, polys, tau, sgn, steps)
+    (val,) = _evaluate(lay, polys, tau, (0,))
     mag = sgn * val
     score = _select(fam, [_score(f, mag, x, prob, d) for f in range(3)])
     valid = jnp.concatenate([jnp.ones((3,) + poly.shape[1:], bool), poly], axis=0)
@@ -707,9 +714,8 @@ def cost_vector(prob: Problem, d: int, penalty: float) -> jax.Array:
 def active_points(lay: Layout, prob: Problem, st: _State, settings) -> _Points:
     """The basis rows' polished maxima, merged into the active points of the local reduction."""
     poly = st.fam < 3
-    coefs = family_coefs(lay, prob, st.x)
-    coef = _select(jnp.where(poly, st.fam, ACC)[None], [c[:, None] for c in coefs])
-    tau = polish(lay, coef, st.tau, st.sgn, 2 * settings.polish_steps)
+    polys = candidate_polys(lay, family_coefs(lay, prob, st.x), jnp.where(poly, st.fam, ACC))
+    tau = polish(lay, polys, st.tau, st.sgn, 2 * settings.polish_steps)
     return _merge(st, jnp.where(poly, tau, st.tau))
 
 
