@@ -86,8 +86,11 @@ def solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
 
     Every step is elementwise over the trailing (segment) axes and reduces over the short
     leading axis only, so it vectorises across segments on any backend and is compiled once
-    whatever n. It replaced a batched LAPACK LU (`jnp.linalg.solve`), whose XLA:CPU custom call
-    waits on the intra-op thread pool and so could deadlock two tile programmes run side by side
+    whatever n. Rows are not swapped: trip k takes as pivot the unused row of largest |entry| in
+    column k, stores it as row k of the upper factor and eliminates column k from the other
+    unused rows, so a trip reads and writes the system once (a swap would cost two more passes).
+    It replaced a batched LAPACK LU (`jnp.linalg.solve`), whose XLA:CPU custom call waits on the
+    intra-op thread pool and so could deadlock two tile programmes run side by side
     (`_segment._plan_flat`). A zero pivot (an exactly singular system) gives non-finite
     entries; a nearly singular one, as with LAPACK, huge ones, which the caller's checks of the
     result reject (`_exchange.newton_finish`).
@@ -96,29 +99,29 @@ def solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
     rows = jnp.arange(n).reshape((n,) + (1,) * (a.ndim - 2))
     aug = jnp.concatenate([a, b[:, None]], axis=1)  # (n, n + 1, ...)
 
-    def eliminate(k, aug):
+    def eliminate(k, carry):
+        aug, used, upper = carry
         col = jax.lax.dynamic_index_in_dim(aug, k, axis=1, keepdims=False)  # (n, ...)
-        # Partial pivoting: the largest |entry| of column k on or below the diagonal.
-        p = jnp.argmax(jnp.where(rows >= k, jnp.abs(col), -1.0), axis=0)  # (...)
+        # Partial pivoting: the largest |entry| of column k among the rows not used yet.
+        p = jnp.argmax(jnp.where(used, -1.0, jnp.abs(col)), axis=0)  # (...)
         at_p = rows == p[None]
         row_p = jnp.sum(jnp.where(at_p[:, None], aug, 0.0), axis=0)  # (n + 1, ...)
-        row_k = jax.lax.dynamic_index_in_dim(aug, k, axis=0, keepdims=False)
-        aug = jnp.where(at_p[:, None], row_k[None], aug)  # swap rows k and p
-        aug = jnp.where((rows == k)[:, None], row_p[None], aug)
         pivot = jax.lax.dynamic_index_in_dim(row_p, k, axis=0, keepdims=False)
-        col = jax.lax.dynamic_index_in_dim(aug, k, axis=1, keepdims=False)
-        factor = jnp.where(rows > k, col / pivot[None], 0.0)
-        return aug - factor[:, None] * row_p[None]
+        used = used | at_p
+        factor = jnp.where(used, 0.0, col / pivot[None])
+        upper = jax.lax.dynamic_update_index_in_dim(upper, row_p, k, axis=0)
+        return aug - factor[:, None] * row_p[None], used, upper
 
     def substitute(i, x):
         k = n - 1 - i
-        row = jax.lax.dynamic_index_in_dim(aug, k, axis=0, keepdims=False)  # (n + 1, ...)
+        row = jax.lax.dynamic_index_in_dim(upper, k, axis=0, keepdims=False)  # (n + 1, ...)
         # x is still 0 at k and before it, so the sum runs over the solved unknowns only.
         done = jnp.sum(row[:n] * x, axis=0)
         pivot = jax.lax.dynamic_index_in_dim(row, k, axis=0, keepdims=False)
         return jnp.where(rows == k, ((row[n] - done) / pivot)[None], x)
 
-    aug = jax.lax.fori_loop(0, n, eliminate, aug)
+    used = jnp.zeros(b.shape, bool)
+    _, _, upper = jax.lax.fori_loop(0, n, eliminate, (aug, used, jnp.zeros_like(aug)))
     return jax.lax.fori_loop(0, n, substitute, jnp.zeros_like(b))
 
 
