@@ -1,8 +1,8 @@
 """Chunked planning equals one call bit for bit, and plans do not depend on the batch they are in.
 
-Small settings (few iterations, small tiles) keep the compiled programmes small; the property
-under test (a segment's plan depends only on its problem, the key and its index) does not depend
-on them.
+The plans are the default planner's in tiles of 8: the programme the suite's other small float32
+plans use (tests/test_segment.py), compiled once; the property under test (a segment's plan
+depends only on its problem, the key and its index) does not depend on the settings.
 """
 
 import jax
@@ -12,7 +12,7 @@ import pytest
 
 from jaxqpso import SegmentProblem, plan_segments, plan_segments_chunked, reference
 
-KW = dict(num_iters=4, num_particles=8, tile=8)
+KW = dict(tile=8)
 
 
 def _problems(count):

@@ -1,8 +1,14 @@
-"""The `jaxqpso` command line, end to end by subprocess, and its cheap error paths in-process.
+"""The `jaxqpso` command line, end to end.
 
-Subprocesses share one persistent JAX compilation cache (a temporary folder of this session), so
-that the same planner compiled twice is compiled once. Inputs are small and the swarm short
-(`FAST`): these tests check the command line, not the planner's optimality.
+In a real process (`run`): the entry point (`python -m jaxqpso`), a plan whose output an
+independent check confirms, exit statuses and one-line errors on bad files, and the user cache
+(set up at process start). Subprocesses share one persistent JAX compilation cache (a temporary
+folder of this session), so that the same planner compiled twice is compiled once.
+
+Everything else goes through `cli.main` in this process (`call`): the same parsing, planning
+and writing, without starting Python and JAX again for each command, and with the compiled
+planners shared by the tests of this worker. Inputs are small and the swarm short (`FAST`):
+these tests check the command line, not the planner's optimality.
 """
 
 import json
@@ -24,11 +30,12 @@ TABLE1 = "100,300,-350,-800,-50,0,6,800,400,200"
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("jax-cache")
+def env():
+    """The subprocesses' environment: the session's compilation cache (tests/conftest.py), so
+    that what a subprocess compiles the in-process tests load, and the other way round."""
     return {
         **os.environ,
-        "JAX_COMPILATION_CACHE_DIR": str(cache),
+        "JAX_COMPILATION_CACHE_DIR": os.environ["JAX_COMPILATION_CACHE_DIR"],
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
         "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
         "JAX_PLATFORMS": "cpu",
@@ -44,6 +51,24 @@ def run(env, *args, cwd=None):
         cwd=cwd,
         timeout=300,
     )
+
+
+def call(capsys, *args):
+    """`cli.main` on `args` in this process, as `run` reports it: exit status, stdout, stderr.
+
+    The float64 setting is restored afterwards (a command may turn it on)."""
+    import jax
+
+    capsys.readouterr()
+    x64 = jax.config.jax_enable_x64
+    try:
+        code = cli.main([str(a) for a in args])
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    finally:
+        jax.config.update("jax_enable_x64", x64)
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, out.out, out.err)
 
 
 def segments_csv(path):
@@ -108,11 +133,11 @@ def test_plan_writes_plans_that_an_independent_check_confirms(one_call):
     )
 
 
-def test_plan_in_chunks_equals_one_call(one_call, env):
+def test_plan_in_chunks_equals_one_call(one_call, capsys):
     folder, src, _ = one_call
     # Chunks of 4: two full chunks and a padded one; CSV output; a figure of two rows.
-    chunked = run(
-        env, "plan", src, "-o", folder / "chunked.csv", "--seed", 3, "--chunk-size", 4,
+    chunked = call(
+        capsys, "plan", src, "-o", folder / "chunked.csv", "--seed", 3, "--chunk-size", 4,
         "--plot", folder / "rows.svg", "--rows", "1,2", "--units", "rad", *FAST,
     )  # fmt: skip
     assert chunked.returncode == 0, chunked.stderr
@@ -136,7 +161,7 @@ def test_plan_in_chunks_equals_one_call(one_call, env):
                                        err_msg=name)
 
 
-def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, env):
+def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, capsys):
     """--min-duration on a file without a duration column: Table 1 gets a duration at or
     above ruckig's time-optimal 5.238 s whose written plan the independent check confirms; a
     start at the velocity limit accelerating outwards gets inf and feasible=False. Options of
@@ -149,7 +174,7 @@ def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, env):
         "outwards,0,1,0.5,1,0,0,1,1,10\n"
     )
     out = tmp_path / "shortest.csv"
-    result = run(env, "plan", src, "-o", out, "--min-duration", "--degree", "6", "-q")
+    result = call(capsys, "plan", src, "-o", out, "--min-duration", "--degree", "6", "-q")
     assert result.returncode == 0, result.stderr
     assert "shortest durations of 2 segments" in result.stdout
     ids, fields = read_plans(out)
@@ -161,7 +186,7 @@ def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, env):
                vmax=800.0, amax=400.0, jmax=200.0)
     check = reference.dense_check(row, fields["coeffs"][0])
     assert check.max_violation <= 1e-5 and check.boundary_error < 1e-4, check
-    refused = run(env, "plan", src, "-o", out, "--min-duration", "--num-iters", "5")
+    refused = call(capsys, "plan", src, "-o", out, "--min-duration", "--num-iters", "5")
     assert refused.returncode == 2 and "--num-iters" in refused.stderr
 
 
@@ -191,20 +216,20 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     assert (tmp_path / "3.json").read_bytes() == (tmp_path / "1.json").read_bytes()
 
 
-def test_plan_suggests_durations_for_infeasible_rows(tmp_path, env):
+def test_plan_suggests_durations_for_infeasible_rows(tmp_path, capsys):
     """--suggest-duration: the too-short Table 1 row (T = 4) gets a suggested duration at or
     above ruckig's 5.238 s at which the plan is certified; feasible rows get none (NaN)."""
     src = tmp_path / "rows.csv"
     src.write_text("id," + HEADER + "\n" + f"ok,{TABLE1}\n"
                    + "short,100,300,-350,-800,-50,0,4,800,400,200\n")
     out = tmp_path / "suggested.csv"
-    result = run(env, "plan", src, "-o", out, "--suggest-duration", "-q", *FAST)
+    result = call(capsys, "plan", src, "-o", out, "--suggest-duration", "-q", *FAST)
     assert result.returncode == 0, result.stderr
     _, fields = read_plans(out)
     assert bool(fields["feasible"][0]) and not fields["feasible"][1]
     suggestion = fields["suggested_duration"]
     assert np.isnan(suggestion[0]) and 5.238 <= suggestion[1] < 5.238 * 1.3
-    again = run(env, "plan", src, "-o", out, "--suggest-duration", "--min-duration")
+    again = call(capsys, "plan", src, "-o", out, "--suggest-duration", "--min-duration")
     assert again.returncode == 2 and "do not go together" in again.stderr
 
 
@@ -230,11 +255,11 @@ def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, env):
         assert not out.exists()
 
 
-def test_path_with_non_increasing_times_exits_2(tmp_path, env):
+def test_path_with_non_increasing_times_exits_2(tmp_path, capsys):
     path = tmp_path / "path.csv"
     path.write_text("t,q1,q2\n0,0,0\n0.5,1,1\n0.5,2,1\n1,3,0\n")
-    result = run(
-        env, "path", path, "-o", tmp_path / "plan.json", "--vmax", 10, "--amax", 10,
+    result = call(
+        capsys, "path", path, "-o", tmp_path / "plan.json", "--vmax", 10, "--amax", 10,
         "--jmax", 100,
     )  # fmt: skip
     assert result.returncode == 2
@@ -246,7 +271,7 @@ def test_path_with_non_increasing_times_exits_2(tmp_path, env):
 
 
 @pytest.mark.skipif(not hasattr(jaxqpso, "plan_path"), reason="no path planner in this version")
-def test_path_plans_and_samples(tmp_path, env):
+def test_path_plans_and_samples(tmp_path, capsys):
     t = np.linspace(0.0, 2.0, 6)
     q = np.stack([np.sin(t), t**2 / 4], axis=1)
     path = tmp_path / "path.csv"
@@ -254,8 +279,8 @@ def test_path_plans_and_samples(tmp_path, env):
         "t,shoulder,elbow\n"
         + "".join(f"{a:.17g},{b:.17g},{c:.17g}\n" for a, b, c in zip(t, *q.T, strict=True))
     )
-    result = run(
-        env, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "5", "--amax", "4,4",
+    result = call(
+        capsys, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "5", "--amax", "4,4",
         "--jmax", 50, "--rate", 10, "-s", tmp_path / "samples.csv", *FAST,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -274,7 +299,7 @@ def test_path_plans_and_samples(tmp_path, env):
     np.testing.assert_allclose(samples.positions[::4], q, atol=1e-4)
 
 
-def test_path_without_times_is_retimed(tmp_path, env):
+def test_path_without_times_is_retimed(tmp_path, capsys):
     """A path file with positions only: retimed from rest to rest; the written segments
     start at increasing times, are certified, and pass through the samples in order. v_
     columns with --retime are refused with a message."""
@@ -284,7 +309,7 @@ def test_path_without_times_is_retimed(tmp_path, env):
     path.write_text(
         "shoulder,elbow\n" + "".join(f"{a:.17g},{b:.17g}\n" for a, b in q)
     )
-    result = run(env, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "1", "--amax", "2",
+    result = call(capsys, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "1", "--amax", "2",
                  "--jmax", "10", "--degree", "6")
     assert result.returncode == 0, result.stderr
     assert "retimed the path" in result.stdout
@@ -296,17 +321,17 @@ def test_path_without_times_is_retimed(tmp_path, env):
     np.testing.assert_allclose(fields["v0"].reshape(4, 2)[0], 0.0, atol=0)
     timed = tmp_path / "timed.csv"
     timed.write_text("t,q,v_q\n0,0,0\n1,1,0\n")
-    refused = run(env, "path", timed, "-o", tmp_path / "p.csv", "--retime", "--vmax", "1",
+    refused = call(capsys, "path", timed, "-o", tmp_path / "p.csv", "--retime", "--vmax", "1",
                   "--amax", "1", "--jmax", "1")
     assert refused.returncode == 2 and "v_/a_ columns" in refused.stderr
 
 
-def test_path_error_names_file_column_time_and_a_fix(tmp_path, env):
+def test_path_error_names_file_column_time_and_a_fix(tmp_path, capsys):
     t = np.linspace(0.0, 1.0, 6)
     path = tmp_path / "fast.csv"
     path.write_text("t,shoulder,elbow\n" + "".join(
         f"{a:.17g},{a:.17g},{np.sin(3 * a):.17g}\n" for a in t))
-    result = run(env, "path", path, "-o", tmp_path / "p.csv", "--vmax", "5,1.5", "--amax", "50",
+    result = call(capsys, "path", path, "-o", tmp_path / "p.csv", "--vmax", "5,1.5", "--amax", "50",
                  "--jmax", "500", *FAST)
     assert result.returncode == 2
     assert "fast.csv, column elbow, t = 0: the velocity estimated by the cubic spline" in (
@@ -315,11 +340,11 @@ def test_path_error_names_file_column_time_and_a_fix(tmp_path, env):
     assert "SegmentProblem" not in result.stderr
 
 
-def test_path_jerk_continuous(tmp_path, env):
+def test_path_jerk_continuous(tmp_path, capsys):
     """path --jerk-continuous: the written plans' jerk is equal on both sides of the via."""
     path = tmp_path / "c3.csv"
     path.write_text("t,q\n0,0\n1,0.5\n2,2\n")
-    result = run(env, "path", path, "-o", tmp_path / "p.json", "--vmax", "5", "--amax", "10",
+    result = call(capsys, "path", path, "-o", tmp_path / "p.json", "--vmax", "5", "--amax", "10",
                  "--jmax", "50", "--degree", "6", "--jerk-continuous")
     assert result.returncode == 0, result.stderr
     problems, _ = read_segments(tmp_path / "p.json")
@@ -330,8 +355,8 @@ def test_path_jerk_continuous(tmp_path, env):
     np.testing.assert_allclose(jerk[0, 1], jerk[1, 0], rtol=1e-4, atol=1e-4)
 
 
-def test_demo_writes_summary_plans_and_figure(tmp_path, env):
-    result = run(env, "demo", "--out", tmp_path / "demo", "--parts", "table1", *FAST)
+def test_demo_writes_summary_plans_and_figure(tmp_path, capsys):
+    result = call(capsys, "demo", "--out", tmp_path / "demo", "--parts", "table1", *FAST)
     assert result.returncode == 0, result.stderr
     assert "Table 1 segment" in result.stdout
     _, fields = read_plans(tmp_path / "demo" / "table1_plans.json")

@@ -215,7 +215,8 @@ def test_no_retrace_when_only_the_data_change():
 def test_plans_under_vmap_and_scan_match_the_batch():
     ps = reference.random_problems(8, 6)
     p = _problem(ps, jnp.float32)
-    kw = dict(key=jax.random.key(0), solver="exact", check=False, tile=2)
+    # Tile 8: the direct call is the programme of the other small float32 exact plans here.
+    kw = dict(key=jax.random.key(0), solver="exact", check=False, tile=8)
     direct = plan_segments(p, **kw)
     stacked = jax.tree_util.tree_map(lambda x: x.reshape(3, 2), p)
     mapped = jax.vmap(lambda q: plan_segments(q, **kw))(stacked)

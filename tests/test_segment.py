@@ -68,7 +68,7 @@ def test_swarm_plans_are_certified_and_never_falsely_feasible(dtype, tol, reques
 
 def test_boundary_conditions_hold_by_construction(x64):
     ps, _ = _problem_set()
-    plan = plan_segments(_as_problem(ps, jnp.float64), key=jax.random.key(1), num_iters=5)
+    plan = plan_segments(_as_problem(ps, jnp.float64), key=jax.random.key(1))
     end = np.stack([np.zeros(COUNT), ps["duration"]], axis=-1)
     p, v, a, _ = (np.asarray(x) for x in evaluate(_as_problem(ps, jnp.float64), plan.coeffs, end))
     for got, field, lim in [(p, "p", None), (v, "v", "vmax"), (a, "a", "amax")]:
