@@ -21,10 +21,10 @@ def x64():
 
 @pytest.fixture(scope="session", autouse=True)
 def shared_compilation_cache(tmp_path_factory):
-    """One persistent compilation cache for the session, shared by the xdist workers and the
-    CLI subprocesses (JAX_COMPILATION_CACHE_DIR): a programme compiled once is not compiled
-    again in another process. It lives under this run's temporary root, so every run starts
-    empty (a clean clone's CI run measures its compile time in full)."""
+    """One persistent compilation cache for the session, shared by the xdist workers, the CLI
+    subprocesses and the notebook kernels (JAX_COMPILATION_CACHE_DIR): a programme compiled
+    once is not compiled again in another process. It lives under this run's temporary root,
+    so every run starts empty (a clean clone's CI run measures its compile time in full)."""
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         root = root.parent
@@ -34,4 +34,8 @@ def shared_compilation_cache(tmp_path_factory):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    # The subprocesses and notebook kernels trace with the suite's rank-promotion setting too:
+    # a programme traced under another setting has another cache key, so without it nothing a
+    # test compiled would be reused in a subprocess (or the other way round).
+    os.environ["JAX_NUMPY_RANK_PROMOTION"] = "raise"
     yield
