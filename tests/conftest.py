@@ -31,9 +31,11 @@ def shared_compilation_cache(tmp_path_factory):
     cache = root / "jax-cache"
     cache.mkdir(exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
     # The subprocesses and notebook kernels trace with the suite's rank-promotion setting too:
     # a programme traced under another setting has another cache key, so without it nothing a
     # test compiled would be reused in a subprocess (or the other way round).
