@@ -151,7 +151,7 @@ def _half_bounds(c: jax.Array) -> jax.Array:
     d2 = (m - 1) * (d1[1:] - d1[:-1])
     # The split point's derivative is the implicit one of q'(u) = 0, du = -dq'(u) / q''(u),
     # not that of the Newton iterations: differentiating those made jax.grad over 1,000 plans
-    # cost 66x planning them on XLA:CPU (jaxlib 0.10, a bench run not kept; 1.55x now,
+    # cost 66x planning them on XLA:CPU (jaxlib 0.10, a bench run not kept; 1.51x now,
     # bench/results/core_speed.md). The value of u is unchanged.
     u0 = jax.lax.stop_gradient(_critical_point(d1, d2))
     f = kn.dot(jax.lax.stop_gradient(bz.basis_values(m - 1, u0)), d1)
