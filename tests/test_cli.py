@@ -193,8 +193,10 @@ def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, capsys)
 def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     """Without JAX_COMPILATION_CACHE_DIR the CLI caches compiled programmes under
     $XDG_CACHE_HOME/jaxqpso/jax and traced ones (jax.export) under .../exported; a second run,
-    which loads both, writes the same bytes as the first and as a run with --no-cache, which
-    writes nothing. (The time a second run takes is measured in bench/cli_cache.py.)"""
+    which loads both, writes the same bytes as the first, which compiled them; with --no-cache
+    nothing is written (shown on a --check run, which sets up JAX as a plan does and plans
+    nothing; plans made with --no-cache are compared in tests/test_cli_more.py). (The time a
+    second run takes is measured in bench/cli_cache.py.)"""
     src = tmp_path / "two.csv"
     src.write_text("id," + HEADER + "\n" + f"a,{TABLE1}\n" + "b,0,0,0,1,0,0,2,2,3,10\n")
     fresh = {k: v for k, v in env.items() if not k.startswith("JAX_PERSISTENT")}
@@ -209,11 +211,14 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q", *FAST)
     assert second.returncode == 0, second.stderr
     assert (tmp_path / "2.json").read_bytes() == (tmp_path / "1.json").read_bytes()
+    fresh["XDG_CACHE_HOME"] = str(tmp_path / "check")
+    checked = run(fresh, "plan", src, "-o", tmp_path / "3.json", "--check")
+    assert checked.returncode == 0 and (tmp_path / "check" / "jaxqpso").is_dir(), checked.stderr
     fresh["XDG_CACHE_HOME"] = str(tmp_path / "none")
-    off = run(fresh, "--no-cache", "plan", src, "-o", tmp_path / "3.json", "-q", *FAST)
+    off = run(fresh, "--no-cache", "plan", src, "-o", tmp_path / "3.json", "--check")
     assert off.returncode == 0, off.stderr
+    assert "2 valid rows" in off.stdout
     assert not (tmp_path / "none").exists()
-    assert (tmp_path / "3.json").read_bytes() == (tmp_path / "1.json").read_bytes()
 
 
 def test_plan_suggests_durations_for_infeasible_rows(tmp_path, capsys):

@@ -38,9 +38,10 @@ TABLE1 = dict(
 # Number of random problems of the CI verification (the issue asks for >= 100,000).
 CI_COUNT = 100_000
 CI_CHUNK = 25_000
-# One tile size per dtype for this file's default plans, so that each dtype's default planner
-# is compiled once here: in float32 the tile the verification's chunks plan in (512).
-TILE = {"float32": 512, "float64": 64}
+# The tile of this file's default plans: the one the verification's chunks plan in (512), and
+# in float64 that of the suite's other default float64 plans (tests/test_segment.py,
+# tests/test_path.py), so that each dtype's default planner is compiled once.
+TILE = {"float32": 512, "float64": 512}
 
 
 def problem_of(rows, dtype=jnp.float32):
