@@ -88,7 +88,8 @@ def solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
     leading axis only, so it vectorises across segments on any backend and is compiled once
     whatever n. Rows are not swapped: trip k takes as pivot the unused row of largest |entry| in
     column k, stores it as row k of the upper factor and eliminates column k from the other
-    unused rows, so a trip reads and writes the system once (a swap would cost two more passes).
+    unused rows: two passes over the system per trip (pick the pivot row, eliminate), where
+    swapping the pivot row into place cost two more.
     It replaced a batched LAPACK LU (`jnp.linalg.solve`), whose XLA:CPU custom call waits on the
     intra-op thread pool and so could deadlock two tile programmes run side by side
     (`_segment._plan_flat`). A zero pivot (an exactly singular system) gives non-finite

@@ -31,15 +31,10 @@ TABLE1 = "100,300,-350,-800,-50,0,6,800,400,200"
 
 @pytest.fixture(scope="module")
 def env():
-    """The subprocesses' environment: the session's compilation cache (tests/conftest.py), so
-    that what a subprocess compiles the in-process tests load, and the other way round."""
-    return {
-        **os.environ,
-        "JAX_COMPILATION_CACHE_DIR": os.environ["JAX_COMPILATION_CACHE_DIR"],
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-        "JAX_PLATFORMS": "cpu",
-    }
+    """The subprocesses' environment: this one, with the session's compilation cache and its
+    settings (tests/conftest.py), so that what a subprocess compiles the in-process tests load,
+    and the other way round."""
+    return dict(os.environ, JAX_PLATFORMS="cpu")
 
 
 def run(env, *args, cwd=None):

@@ -38,10 +38,10 @@ TABLE1 = dict(
 # Number of random problems of the CI verification (the issue asks for >= 100,000).
 CI_COUNT = 100_000
 CI_CHUNK = 25_000
-# The tile of this file's default plans: the one the verification's chunks plan in (512), and
-# in float64 that of the suite's other default float64 plans (tests/test_segment.py,
+# The tile of this file's default plans: the one the verification's chunks plan in, and in
+# float64 that of the suite's other default float64 plans (tests/test_segment.py,
 # tests/test_path.py), so that each dtype's default planner is compiled once.
-TILE = {"float32": 512, "float64": 512}
+TILE = 512
 
 
 def problem_of(rows, dtype=jnp.float32):
@@ -208,7 +208,7 @@ def test_too_short_durations_give_the_least_violation(dtype, request):
     ps = reference.random_problems(3, 8)
     rows = {k: np.asarray(ps[k]) for k in FIELDS}
     rows["duration"] = 0.5 * ps.t_opt
-    plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0), tile=TILE[dtype]))
+    plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0), tile=TILE))
     assert_all_outputs_finite(plan)
     assert not plan.feasible.any()
     seen = {k: np.asarray(np.asarray(rows[k], dtype), np.float64) for k in FIELDS}
@@ -276,7 +276,7 @@ def test_extreme_but_valid_values(dtype, request):
     hull = [reference.hull_lp(p, 10, 8) for p in rows]
     assert [s.status == "optimal" for s in hull] == expect.tolist()  # the cases are as labelled
     lp = [reference.sampled_lp(p, 10) for p in rows]
-    plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0), tile=TILE[dtype]))
+    plan = host(plan_segments(problem_of(rows, dtype), key=jax.random.key(0), tile=TILE))
     assert_all_outputs_finite(plan)
     # A boundary state exactly at its limit leaves the exact solver no margin there: its plan
     # may be certified a rounding error (1e-6, float32 1e-5) above the limit and come back
@@ -309,7 +309,7 @@ def test_boundary_state_within_the_validation_tolerance_is_planned(x64):
     row = dict(p0=0.0, v0=1.0 + 5e-7, a0=0.0, p1=1.0, v1=0.0, a1=0.0, duration=2.0, vmax=1.0,
                amax=2.0, jmax=10.0)  # fmt: skip
     plan = host(plan_segments(problem_of([row], "float64"), key=jax.random.key(0),
-                              tile=TILE["float64"]))
+                              tile=TILE))
     assert_all_outputs_finite(plan)
     assert not plan.feasible[0]
     assert 4e-7 <= plan.max_violation[0] <= 1e-6
@@ -407,16 +407,16 @@ def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
     def rows(a, b):
         return SegmentProblem(*(f[a:b] for f in problem))
 
-    full = host(plan_segments(problem, key=key, tile=TILE[dtype]))
-    again = host(plan_segments(problem, key=key, tile=TILE[dtype]))
+    full = host(plan_segments(problem, key=key, tile=TILE))
+    again = host(plan_segments(problem, key=key, tile=TILE))
     for x, y in zip(full, again, strict=True):
         np.testing.assert_array_equal(x, y)
     for start, size in ((0, 1), (200, 1), (0, 37), (250, 37), (10, 283)):
         part = host(plan_segments(rows(start, start + size), key=key, index_offset=start,
-                                  tile=TILE[dtype]))
+                                  tile=TILE))
         for name, x in part._asdict().items():
             np.testing.assert_array_equal(x, getattr(full, name)[start : start + size], name)
-    other = host(plan_segments(rows(0, 37), key=jax.random.key(12), tile=TILE[dtype]))
+    other = host(plan_segments(rows(0, 37), key=jax.random.key(12), tile=TILE))
     # The key matters (to the swarm; the exact solver uses none).
     assert not np.array_equal(other.history, full.history[:37])
 
