@@ -51,7 +51,9 @@ def run(env, *args, cwd=None):
 def call(capsys, *args):
     """`cli.main` on `args` in this process, as `run` reports it: exit status, stdout, stderr.
 
-    The float64 setting is restored afterwards (a command may turn it on)."""
+    The float64 setting is restored afterwards (a command may turn it on). The cache settings
+    need no restoring: with JAX_COMPILATION_CACHE_DIR set (the suite's fixture sets it),
+    `setup_jax` leaves the compilation cache and the exported-programme folder alone."""
     import jax
 
     capsys.readouterr()
