@@ -166,4 +166,45 @@ def exact_coeffs(
         t = problems.duration
         coeffs = coeffs.at[:, 1].set(problems.a0 + jerks[0] * t / n)
         coeffs = coeffs.at[:, -2].set(problems.a1 - jerks[1] * t / n)
+    if coeffs.dtype == jnp.float32:
+        coeffs = meet_boundary_conditions(coeffs, problems, 1 if jerks is None else 2)
     return coeffs
+
+
+def meet_boundary_conditions(coeffs: jax.Array, problems: SegmentProblem, k: int) -> jax.Array:
+    """Coefficients (B, n + 1) whose velocity and position conditions hold as stored.
+
+    b = b_p + N z meets v(T) = v1 and p(T) = p1 in exact arithmetic, but in float32 the stored
+    coefficients miss them by about eps times the largest coefficient, and the least-violation
+    plans of infeasible problems nearly equioscillate, with coefficients several hundred times
+    amax (the 10^7 verification found boundary errors up to 1.2e-5 of amax T^2: README,
+    "Boundary conditions in float32").
+    The residuals r1 = (n + 1)(v1 - v0) / T - sum_i c_i and r2 = (n + 1)(n + 2)(p1 - p0 - v0 T)
+    / T^2 - sum_i (n + 1 - i) c_i (Eq. 42-43 at t = T) are computed in double-float arithmetic
+    (`_kernels.two_sum` and kin: a plain float32 sum is no more accurate than the error it
+    would correct) and removed through c_k and c_(n-k), the free coefficients next to the ends
+    (k = 1; k = 2 where the end jerks fix c_1 and c_(n-1)), which are of the size of the
+    boundary accelerations. The change is a rounding correction, held out of derivatives; the
+    certificate runs on the corrected coefficients. float64 needs none (errors ~1e-14)."""
+    n = coeffs.shape[1] - 1
+    p = jax.lax.stop_gradient(problems)
+    c = jax.lax.stop_gradient(coeffs)
+    zero = jnp.zeros_like(p.duration)
+    total, weighted = (zero, zero), (zero, zero)
+    for i in range(n + 1):  # sum_i c_i and sum_i (n + 1 - i) c_i = sum_i (c_0 + ... + c_i)
+        total = kn.df_add(total, (c[:, i], zero))
+        weighted = kn.df_add(weighted, total)
+    t = p.duration
+    dv = kn.df_mul(kn.two_sum(p.v1, -p.v0), jnp.asarray(n + 1, c.dtype))
+    target_v = kn.df_div(dv, t)
+    v0t = kn.two_prod(p.v0, t)
+    dp = kn.df_add(kn.two_sum(p.p1, -p.p0), (-v0t[0], -v0t[1]))
+    target_p = kn.df_div(kn.df_div(kn.df_mul(dp, jnp.asarray((n + 1) * (n + 2), c.dtype)), t), t)
+    r1 = kn.df_add(target_v, (-total[0], -total[1]))
+    r2 = kn.df_add(target_p, (-weighted[0], -weighted[1]))
+    r1, r2 = r1[0] + r1[1], r2[0] + r2[1]
+    # c_k and c_(n-k) enter the sums with weights (1, n + 1 - k) and (1, k + 1).
+    d_k = (r2 - (k + 1) * r1) / (n - 2 * k)
+    d_n = r1 - d_k
+    ok = jnp.isfinite(d_k) & jnp.isfinite(d_n)
+    return coeffs.at[:, k].add(jnp.where(ok, d_k, 0.0)).at[:, n - k].add(jnp.where(ok, d_n, 0.0))

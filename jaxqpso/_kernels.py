@@ -130,3 +130,51 @@ def lead_argmax(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(maximum, first index of the maximum) over axis 0; index int32."""
     value, index = lead_argmin(-x)
     return -value, index
+
+
+# --------------------------------------------------------------------------- double-float
+# Error-free transformations (Knuth's two-sum, Dekker's split and two-product): a value is a
+# pair (hi, lo) of floats with hi + lo exact to about eps^2. They rely on IEEE rounding of each
+# operation, which XLA keeps (it does not reassociate floating-point arithmetic). Used where a
+# result must be exact beyond the working precision (`_exact.meet_boundary_conditions`).
+
+
+def two_sum(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(s, e) with s = fl(a + b) and s + e = a + b exactly."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+def _split(a: jax.Array) -> tuple[jax.Array, jax.Array]:
+    factor = 4097.0 if a.dtype == jnp.float32 else 134217729.0  # 2^ceil(p / 2) + 1
+    t = jnp.asarray(factor, a.dtype) * a
+    hi = t - (t - a)
+    return hi, a - hi
+
+
+def two_prod(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(p, e) with p = fl(a * b) and p + e = a * b exactly (no overflow assumed)."""
+    p = a * b
+    ah, al = _split(a)
+    bh, bl = _split(b)
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+def df_add(x: tuple, y: tuple) -> tuple[jax.Array, jax.Array]:
+    """Sum of two double-floats."""
+    s, e = two_sum(x[0], y[0])
+    return two_sum(s, e + x[1] + y[1])
+
+
+def df_mul(x: tuple, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """A double-float times a float."""
+    p, e = two_prod(x[0], b)
+    return two_sum(p, e + x[1] * b)
+
+
+def df_div(x: tuple, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """A double-float divided by a float."""
+    q = x[0] / b
+    p, e = two_prod(q, b)
+    return two_sum(q, (((x[0] - p) - e) + x[1]) / b)

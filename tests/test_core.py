@@ -282,6 +282,51 @@ def test_tiles_run_in_threads_give_the_same_bits(monkeypatch, x64):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_boundary_correction_meets_the_conditions_of_float32_coefficients():
+    """`_exact.meet_boundary_conditions` on float32 coefficients of +-300 amax in the middle
+    (alternating, as in a nearly equioscillating plan) and of size amax next to the ends, with
+    boundary data exact for them in float64 and then rounded to float32: as stored they miss
+    v(T) = v1 or p(T) = p1 by up to > 1e-6 of amax T^2; corrected, by <= 5e-8 on every row
+    (double-float residuals), with only c_k and c_(n-k) changed."""
+    from jaxqpso import _exact
+
+    rng = np.random.default_rng(4)
+    rows, n = 500, 10
+    c = 300 * rng.uniform(0.5, 1.0, (rows, n + 1)) * (-1.0) ** np.arange(n + 1)
+    c[:, [0, 1, 2, -3, -2, -1]] /= 300  # the coefficients next to the ends are of size amax
+    t = rng.uniform(0.5, 3.0, rows)
+    p0, v0 = rng.normal(size=rows), rng.normal(size=rows)
+    c32 = c.astype(np.float32).astype(np.float64)  # the boundary data of the float32 values
+    t32, p032, v032 = (x.astype(np.float32).astype(np.float64) for x in (t, p0, v0))
+    weights = (n + 1 - np.arange(n + 1)) / ((n + 1) * (n + 2))
+    v1 = v032 + t32 / (n + 1) * c32.sum(1)
+    p1 = p032 + v032 * t32 + t32**2 * (c32 * weights).sum(1)
+    # v1 and p1 rounded to float32 then miss the float32 coefficients' exact values.
+    f = {k: x.astype(np.float32) for k, x in dict(p0=p0, v0=v0, p1=p1, v1=v1, duration=t).items()}
+    zeros = np.zeros(rows, np.float32)
+    prob = SegmentProblem(f["p0"], f["v0"], zeros, f["p1"], f["v1"], zeros, f["duration"],
+                          zeros + 1, zeros + 1, zeros + 1)  # fmt: skip
+
+    g = {k: x.astype(np.float64) for k, x in f.items()}  # what the planner sees
+
+    def errors(coeffs):
+        """max(|v(T) - v1| T, |p(T) - p1|) / (amax T^2), amax = 1, in float64."""
+        k = np.asarray(coeffs, np.float64)
+        tt = g["duration"]
+        v_end = g["v0"] + tt / (n + 1) * k.sum(1)
+        p_end = g["p0"] + g["v0"] * tt + tt**2 * (k * weights).sum(1)
+        return np.maximum(np.abs(v_end - g["v1"]) * tt, np.abs(p_end - g["p1"])) / tt**2
+
+    stored = jnp.asarray(c, jnp.float32)
+    before = errors(stored)
+    assert before.max() > 1e-6 and np.median(before) > 2e-7
+    for k in (1, 2):
+        fixed = jax.jit(_exact.meet_boundary_conditions, static_argnums=2)(stored, prob, k)
+        assert np.all(errors(fixed) <= 5e-8)
+        changed = np.flatnonzero(np.any(np.asarray(fixed) != np.asarray(stored), axis=0))
+        assert set(changed) <= {k, n - k}
+
+
 def test_small_solve_against_numpy(x64):
     """`_kernels.solve_small` (batch-minor LU with partial pivoting) against NumPy's LAPACK
     solve, on systems whose rows span six orders of magnitude and on ones that need pivoting

@@ -322,6 +322,35 @@ def test_boundary_state_within_the_validation_tolerance_is_planned(x64):
 # --------------------------------------------------------------------------------------------
 
 
+# The three plans of the 10^7 float32 verification at the new defaults whose boundary errors
+# exceeded 1e-5 before `_exact.meet_boundary_conditions` (1.09e-5, 1.15e-5, 1.23e-5; all
+# infeasible, least-violation plans with coefficients ~300 amax): problem inputs as generated.
+VERIFY_BOUNDARY_CASES = [
+    dict(p0=10.861895561218262, v0=-11.789331436157227, a0=0.0, p1=-41.597747802734375,
+         v1=16.963306427001953, a1=-7.756626605987549, duration=17.509313583374023,
+         vmax=16.963306427001953, amax=7.756626605987549, jmax=21.691560745239258),
+    dict(p0=0.018479421734809875, v0=0.29985907673835754, a0=-1.7137715816497803,
+         p1=-0.051589999347925186, v1=-0.32649630308151245, a1=1.3862804174423218,
+         duration=1.1225978136062622, vmax=0.3267374634742737, amax=3.304961919784546,
+         jmax=201.49652099609375),
+]  # fmt: skip
+
+
+def test_float32_boundary_conditions_hold_for_large_coefficients():
+    """Plans whose Bernstein coefficients are hundreds of times amax (least-violation plans
+    that nearly equioscillate, found by the 10^7 verification) meet their boundary conditions
+    to 1e-6 of the scale in float32, measured in float64 by bench/verify.py's checker (before
+    the compensated correction, in this file's tile: 1.09e-5 and 1.15e-5)."""
+    plan = host(plan_segments(problem_of(VERIFY_BOUNDARY_CASES), key=jax.random.key(5),
+                              tile=TILE))  # fmt: skip
+    assert not plan.feasible.any()
+    amax = np.array([r["amax"] for r in VERIFY_BOUNDARY_CASES])
+    assert np.all(np.abs(plan.coeffs).max(axis=1) > 100 * amax)
+    seen = {k: np.asarray(np.asarray([r[k] for r in VERIFY_BOUNDARY_CASES], np.float32),
+                          np.float64) for k in FIELDS}  # fmt: skip
+    assert np.all(verify.check_plans(seen, plan.coeffs)["boundary_error"] <= 1e-6)
+
+
 def test_independent_checker_finds_violations_and_boundary_errors():
     """The checker used below is not vacuous: it measures a known continuous maximum between
     grid points to 1e-12, and flags a plan claimed feasible that exceeds amax by 1e-4 and a plan
