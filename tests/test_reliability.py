@@ -333,6 +333,9 @@ VERIFY_BOUNDARY_CASES = [
          p1=-0.051589999347925186, v1=-0.32649630308151245, a1=1.3862804174423218,
          duration=1.1225978136062622, vmax=0.3267374634742737, amax=3.304961919784546,
          jmax=201.49652099609375),
+    dict(p0=222.62161254882812, v0=0.0, a0=0.0, p1=3322.52490234375, v1=167.8196258544922,
+         a1=-30.02777671813965, duration=65.99762725830078, vmax=172.4569549560547,
+         amax=44.78136444091797, jmax=31.5584659576416),
 ]  # fmt: skip
 
 
@@ -340,7 +343,7 @@ def test_float32_boundary_conditions_hold_for_large_coefficients():
     """Plans whose Bernstein coefficients are hundreds of times amax (least-violation plans
     that nearly equioscillate, found by the 10^7 verification) meet their boundary conditions
     to 1e-6 of the scale in float32, measured in float64 by bench/verify.py's checker (before
-    the compensated correction, in this file's tile: 1.09e-5 and 1.15e-5)."""
+    the compensated correction, in this file's tile: 1.09e-5, 1.15e-5 and 1.23e-5)."""
     plan = host(plan_segments(problem_of(VERIFY_BOUNDARY_CASES), key=jax.random.key(5),
                               tile=TILE))  # fmt: skip
     assert not plan.feasible.any()
