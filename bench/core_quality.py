@@ -15,7 +15,11 @@ default degree, in float64 and float32:
   profile can do; seed 0 only): feasible problems missed, and the gap where the peak is not
   set by the boundary accelerations (non-degenerate).
 
-LP optima are cached in bench/results/lp_cache/ (they depend only on the seed).
+LP optima are cached in bench/results/lp_cache/ together with the problems they solve, and a
+run plans the cached problems. `reference.random_problems` accepts a draw only if ruckig plans
+it in the drawn duration, a decision that can round differently on another CPU: the seed 11
+set generated on one machine differed from problem 63 on from the one generated on another.
+Planning the cached problems keeps the set, and the comparison, the same on every machine.
 
 Usage: python bench/core_quality.py [--sets 0:300,7:1000,11:1000] [--workers 2]
 """
@@ -35,7 +39,7 @@ import numpy as np
 
 # JAXQPSO_BENCH_RESULTS (set by `jaxqpso bench --out`) redirects the results.
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
-# The LP optima depend only on the seed: their cache stays beside the committed results.
+# The LP optima and the problems they solve: the cache stays beside the committed results.
 CACHE = Path(__file__).parent / "results" / "lp_cache"
 DEGREE = 10
 MODES = ("exact", "swarm+exact", "swarm")
@@ -60,6 +64,22 @@ def _cont_one(pr):
     return sol.status == "optimal", sol.peak_acceleration if sol.status == "optimal" else np.inf
 
 
+def _problems(data, seed, count):
+    """The set's problems: the cached ones, else a new draw (stored with its LP optima)."""
+    from jaxqpso import reference
+
+    if all(f"problem_{k}" in data for k in reference.FIELDS):
+        return {k: data[f"problem_{k}"] for k in reference.FIELDS}
+    if "lp_ok" in data:
+        # LP optima of problems that were not stored: they may be those of another draw.
+        raise SystemExit(f"lp_cache: seed {seed}, {count} problems holds optima without their "
+                         "problems; delete the file to recompute it")
+    ps = reference.random_problems(seed, count)
+    for k in reference.FIELDS:
+        data[f"problem_{k}"] = np.asarray(ps[k], np.float64)
+    return {k: data[f"problem_{k}"] for k in reference.FIELDS}
+
+
 def references(seed, count, workers, continuous):
     """The LP references of a set, computed once and cached (missing parts are filled in)."""
     from jaxqpso import reference
@@ -67,7 +87,7 @@ def references(seed, count, workers, continuous):
     CACHE.mkdir(parents=True, exist_ok=True)
     path = CACHE / f"seed{seed}_n{count}_deg{DEGREE}.npz"
     data = dict(np.load(path)) if path.exists() else {}
-    ps = reference.random_problems(seed, count)
+    ps = _problems(data, seed, count)
     prs = [{k: float(ps[k][i]) for k in reference.FIELDS} for i in range(count)]
     with ProcessPoolExecutor(workers) as pool:
         if "lp_ok" not in data:
@@ -93,7 +113,7 @@ def evaluate(seed, count, mode, dtype_name, ref):
     from jaxqpso import SegmentProblem, plan_segments, reference
 
     dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
-    ps = reference.random_problems(seed, count)
+    ps = {k: ref[f"problem_{k}"] for k in reference.FIELDS}
     prob = SegmentProblem(*(jnp.asarray(ps[k], dtype) for k in reference.FIELDS))
     plan = jax.block_until_ready(plan_segments(prob, key=jax.random.key(0), solver=mode))
     feasible = np.asarray(plan.feasible)

@@ -879,6 +879,13 @@ def random_problems(
     uniform in `duration_factor`, t_opt from ruckig; a problem is redrawn unless ruckig also
     plans it in exactly that duration, so a trajectory meeting every limit is known to exist.
 
+    The draws are NumPy's and the same everywhere, but ruckig's accept-or-redraw decision on a
+    problem at the edge of feasibility is floating-point arithmetic compiled for the machine, so
+    a set can differ between CPUs from its first borderline draw on (seed 11, 300 problems:
+    from problem 63 on, between two of the machines this project ran on). Keep the problems
+    themselves where a set must be the same on every machine (`bench/core_quality.py` caches
+    them with their LP optima).
+
     Args:
       seed: seed of numpy.random.default_rng.
       count: number of problems.
