@@ -77,7 +77,7 @@ def _problems(data, seed, count):
     ps = reference.random_problems(seed, count)
     for k in reference.FIELDS:
         data[f"problem_{k}"] = np.asarray(ps[k], np.float64)
-    return {k: data[f"problem_{k}"] for k in reference.FIELDS}
+    return _problems(data, seed, count)
 
 
 def references(seed, count, workers, continuous):
@@ -113,7 +113,7 @@ def evaluate(seed, count, mode, dtype_name, ref):
     from jaxqpso import SegmentProblem, plan_segments, reference
 
     dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
-    ps = {k: ref[f"problem_{k}"] for k in reference.FIELDS}
+    ps = _problems(ref, seed, count)
     prob = SegmentProblem(*(jnp.asarray(ps[k], dtype) for k in reference.FIELDS))
     plan = jax.block_until_ready(plan_segments(prob, key=jax.random.key(0), solver=mode))
     feasible = np.asarray(plan.feasible)
