@@ -95,29 +95,30 @@ def deb_rank(fitness: jax.Array, violation: jax.Array) -> jax.Array:
     """Rank of each point of a 1-D set under Deb's rules, 0 = best, ties by index, int32 (n,).
 
     The inverse permutation of `deb_order`, computed without a sort: rank_i counts the points
-    strictly better than i plus the tied points before it, by n elementwise comparisons of the
-    whole set. A swarm is small (n is the number of particles), and under `jax.vmap` over many
-    swarms this is a few fused vector operations where a batched sort is a slow library call.
+    strictly better than i plus the tied points before it, from one (n, n) table of pairwise
+    comparisons. A swarm is small (n is the number of particles), and under `jax.vmap` over
+    many swarms this is one fused comparison and a sum, where a batched sort is a slow library
+    call.
     """
     f, v = _sanitize(fitness, violation)
     num = f.shape[0]
     feasible = v <= 0
     key = jnp.where(feasible, f, v)
     index = jnp.arange(num)
-    rank = jnp.zeros((num,), jnp.int32)
-    for j in range(num):
-        better = jnp.where(feasible[j] == feasible, key[j] < key, feasible[j])
-        tied = (feasible[j] == feasible) & (key[j] == key)
-        rank = rank + (better | (tied & (index > j))).astype(jnp.int32)
-    return rank
+    # Row j, column i: does point j come before point i?
+    fj, fi = feasible[:, None], feasible[None, :]
+    kj, ki = key[:, None], key[None, :]
+    same = fj == fi
+    better = jnp.where(same, kj < ki, fj)
+    tied = same & (kj == ki)
+    before = better | (tied & (index[None, :] > index[:, None]))
+    return jnp.sum(before.astype(jnp.int32), axis=0)
 
 
 def rows_of_rank(x: jax.Array, rank: jax.Array, which: int) -> jax.Array:
-    """The row of x (n, ...) whose rank is `which` (static), by n masked selects, no gather."""
-    out = jnp.zeros(x.shape[1:], x.dtype)
-    for j in range(x.shape[0]):
-        out = jnp.where(rank[j] == which, x[j], out)
-    return out
+    """The row of x (n, ...) whose rank is `which` (static), as a masked select, no gather."""
+    hit = (rank == which).reshape(rank.shape + (1,) * (x.ndim - 1))
+    return jnp.max(jnp.where(hit, x, -jnp.inf), axis=0)
 
 
 # --------------------------------------------------------------------------- evaluation
