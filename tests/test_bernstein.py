@@ -134,3 +134,52 @@ def test_evaluate_is_jittable_and_broadcasts_times():
     out = jax.jit(evaluate)(prob, coeffs, jnp.linspace(0, 1, 5))
     assert all(x.shape == (2, 5) for x in out)
     assert out[0].dtype == jnp.float32
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_basis_values_are_the_chained_products_and_differentiate(x64, dtype):
+    """basis_values (the exchange's and the certificate's evaluation at moving points): the
+    values are those of the chain C(n, k) * (t * t * ...) * ((1 - t) * (1 - t) * ...) in
+    NumPy, traced or at known points (up to subnormals, which XLA:CPU flushes to zero), exact
+    at 0 and 1; d/dt of sum_k c_k B_k(t) equals the derivative's Bernstein form
+    n sum_k (c_(k+1) - c_k) B_(k, n-1)(t) (1e-12 of its largest coefficient in float64, 1e-5
+    in float32), and the second derivative likewise."""
+    rng = np.random.default_rng(3)
+    tau = np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, 254)]).astype(dtype)
+    tiny = np.finfo(dtype).tiny
+
+    def flush(x):  # XLA:CPU flushes subnormal results to zero, NumPy keeps them
+        x = np.asarray(x)
+        return np.where(np.abs(x) < tiny, 0.0, x).astype(dtype)
+    for n in (1, 7, 10, 12):
+        one = np.ones_like(tau)
+        up, down = [one], [one]
+        for _ in range(n):
+            up.append(up[-1] * tau)
+            down.append(down[-1] * (one - tau))
+        binom = bz._binomials(n).astype(dtype)
+        chain = np.stack([binom[k] * up[k] * down[n - k] for k in range(n + 1)])
+        traced = jax.jit(bz.basis_values, static_argnums=0)(n, jnp.asarray(tau))
+        known = bz.basis_values(n, np.asarray(tau))
+        np.testing.assert_array_equal(flush(traced), flush(chain))
+        np.testing.assert_array_equal(flush(known), flush(chain))
+        assert np.asarray(traced)[:, 0].tolist() == [1.0] + [0.0] * n
+        assert np.asarray(traced)[:, 1].tolist() == [0.0] * n + [1.0]
+
+    n = 10
+    c = jnp.asarray(rng.normal(size=n + 1), dtype)
+    d1 = n * (c[1:] - c[:-1])
+    d2 = (n - 1) * (d1[1:] - d1[:-1])
+    t = jnp.asarray(rng.uniform(0.05, 0.95, 64), dtype)
+
+    def value(t):
+        return jnp.sum(bz.basis_values(n, t) * c, axis=0)
+
+    grad = jax.vmap(jax.grad(value))(t)
+    hess = jax.vmap(jax.jacfwd(jax.grad(value)))(t)
+    tol = 1e-12 if dtype == "float64" else 1e-5
+    want1 = jnp.sum(bz.basis_values(n - 1, t) * d1[:, None], axis=0)
+    want2 = jnp.sum(bz.basis_values(n - 2, t) * d2[:, None], axis=0)
+    scale1, scale2 = float(jnp.max(jnp.abs(d1))), float(jnp.max(jnp.abs(d2)))
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(want1), rtol=0, atol=tol * scale1)
+    np.testing.assert_allclose(np.asarray(hess), np.asarray(want2), rtol=0, atol=tol * scale2)
