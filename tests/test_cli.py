@@ -148,14 +148,28 @@ def test_plan_in_chunks_equals_one_call(one_call, capsys):
     ids_one, one_fields = read_plans(folder / "one.json")
     ids_chunked, chunked_fields = read_plans(folder / "chunked.csv")
     assert ids_one == ids_chunked
+    # Same key, same per-segment index: the same plan whatever the chunking, up to the
+    # rounding of a different tile size (chunks of 4 plan in tiles of 8, ten rows in 64). The
+    # verdicts, violations and the minimised peak |a| agree to rounding. The coefficients and
+    # with them the peak velocity and the tie-break's peak jerk are those of a float32 optimum
+    # that need not be unique (one row here lands 3e-4 apart in peak velocity, of 0.89, and
+    # 0.015 in peak jerk): they are held to what they must meet, the boundary conditions
+    # and the certified peaks, by the independent dense check.
+    loose = {"coeffs", "peak_velocity", "peak_jerk"}
     for name, value in one_fields.items():
-        # Same key, same per-segment index: the same plan whatever the chunking, up to the
-        # rounding of a different tile size (chunks of 4 plan in tiles of 4, ten rows in 16).
         if value.dtype == bool:
             np.testing.assert_array_equal(chunked_fields[name], value, err_msg=name)
-        else:
+        elif name not in loose:
             np.testing.assert_allclose(chunked_fields[name], value, rtol=1e-5, atol=1e-4,
                                        err_msg=name)
+    problem, _ = read_segments(src)
+    check = reference.dense_check(problem, chunked_fields["coeffs"])
+    assert np.all(check.boundary_error < 1e-4), check.boundary_error
+    assert np.all(check.peak_acceleration <= chunked_fields["peak_acceleration"] * (1 + 1e-5))
+    assert np.all(check.max_jerk <= chunked_fields["peak_jerk"] * (1 + 1e-5))
+    assert np.all(check.max_velocity <= chunked_fields["peak_velocity"] * (1 + 1e-5))
+    ok = chunked_fields["feasible"]
+    assert np.all(check.max_violation[ok] <= 1e-5), check.max_violation[ok]
 
 
 def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, capsys):

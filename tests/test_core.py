@@ -236,12 +236,16 @@ def test_plans_under_vmap_and_scan_match_the_batch():
 
 
 def test_plans_agree_across_batch_sizes_and_tiles():
-    """Same tile: bitwise. Different tiles (chosen from the batch), float32: feasibility agrees
-    except on at most one borderline row (certified feasible in one and within 1e-4 of every
-    limit in the other), and on the rest the certified peaks agree to 5e-3 relative: rounding
-    changes the exchange's path, and each plan is within the float32 solver's gap to the optimum
-    (largest measured 7.8e-4 on the test set, 6.5e-3 on one problem of the tuning set, README);
-    coefficients may differ where the optimum is not unique."""
+    """Same tile: bitwise. Different tiles (chosen from the batch), float32: rounding changes
+    the exchange's path, so the two plans are two runs of the float32 solver. What holds is
+    that every feasibility claim of either tiling is true (dense check, 10,001 points, 1e-5
+    relative, float32 plans), feasibility agrees except on at most one row, and where both are
+    feasible the certified peaks agree to 5e-3 relative (each plan is within the float32
+    solver's gap to the optimum, README). A row that changes its verdict need not be near a
+    limit: on 1,000 problems (seed 9) 5 rows differ between tiles of 8 and 64, their larger
+    violation up to 0.18, and one jointly feasible row's peaks differ by 12 % (README,
+    "Guarantees"); on these 24 problems at most one differs. Coefficients may differ where
+    the optimum is not unique."""
     ps = reference.random_problems(9, 24)
     p = _problem(ps, jnp.float32)
     head = _problem(ps, jnp.float32, slice(0, 5))
@@ -251,11 +255,13 @@ def test_plans_agree_across_batch_sizes_and_tiles():
     np.testing.assert_array_equal(np.asarray(full8.coeffs)[:5], np.asarray(head8.coeffs))
     auto = plan_segments(head, **kw)  # tile 8 from the batch of 5
     full64 = plan_segments(p, **kw)  # tile 64
+    for plan, rows in ((full8, slice(None)), (full64, slice(None)), (auto, slice(0, 5))):
+        chk = reference.dense_check({k: ps[k][rows] for k in FIELDS}, np.asarray(plan.coeffs))
+        claimed = np.asarray(plan.feasible)
+        assert np.all(chk.max_violation[claimed] <= 1e-5), chk.max_violation[claimed].max()
     for a, b in ((auto, head8), (full64, full8)):
         differ = np.asarray(a.feasible) != np.asarray(b.feasible)
         assert differ.sum() <= 1
-        worst = np.maximum(np.asarray(a.max_violation), np.asarray(b.max_violation))
-        assert np.all(worst[differ] <= 1e-4)
         np.testing.assert_allclose(
             np.asarray(a.peak_acceleration)[~differ],
             np.asarray(b.peak_acceleration)[~differ],
