@@ -39,6 +39,8 @@ BENCHES = {
     "reference_gaps": ("what the Bernstein model costs per degree (LP optima)", "20 min",
                        ("scipy", "ruckig")),
     "retime": ("retimed paths against TOPP-RA", "3 min", ("toppra",)),
+    "tile_agreement": ("plans of the same problems in two tile sizes, float32 and float64",
+                       "3 min", ("ruckig",)),
     "verify": ("randomised verification by an independent NumPy checker", "2 min per 100k",
                ("ruckig",)),
 }  # fmt: skip
