@@ -186,14 +186,42 @@ def basis_values(n: int, tau: jax.Array) -> jax.Array:
     Powers are built by repeated multiplication (no `pow`), which is exact at 0 and 1 and
     cheap on every backend.
     """
-    one = jnp.ones_like(tau)
-    up = [one]
-    down = [one]
-    for _ in range(n):
-        up.append(up[-1] * tau)
-        down.append(down[-1] * (1.0 - tau))
-    binom = _binomials(n)
-    return jnp.stack([jnp.asarray(binom[k], tau.dtype) * up[k] * down[n - k] for k in range(n + 1)])
+    if not isinstance(tau, jax.core.Tracer):
+        # Known points (a grid): the same products in NumPy, so XLA does not fold them.
+        x = np.asarray(tau)
+        one = np.ones_like(x)
+        up, down = [one], [one]
+        for _ in range(n):
+            up.append(up[-1] * x)
+            down.append(down[-1] * (one - x))
+        binom = _binomials(n).astype(x.dtype)
+        return jnp.asarray(np.stack([binom[k] * up[k] * down[n - k] for k in range(n + 1)]))
+    binom = jnp.asarray(_binomials(n), tau.dtype).reshape((n + 1,) + (1,) * tau.ndim)
+    both = _powers(n, jnp.stack([tau, 1.0 - tau]))  # (n + 1, 2, ...): one kernel for both
+    return binom * both[:, 0] * both[::-1, 1]
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _powers(n: int, x: jax.Array) -> jax.Array:
+    """(n + 1, *x.shape) powers x**0 .. x**n as running products in one product window: the
+    same products, in the same order, as a Python chain x * x * ..., which XLA:CPU compiles
+    into one kernel per power."""
+    ones = jnp.ones((1,) + x.shape, x.dtype)
+    stack = jnp.concatenate([ones, jnp.broadcast_to(x, (n,) + x.shape)])
+    dims = (n + 1,) + (1,) * x.ndim
+    pad = ((n, 0),) + ((0, 0),) * x.ndim
+    return jax.lax.reduce_window(stack, jnp.array(1, x.dtype), jax.lax.mul, dims,
+                                 (1,) * stack.ndim, pad)  # fmt: skip
+
+
+@_powers.defjvp
+def _powers_jvp(n, primals, tangents):
+    """d(x**k) = k x**(k - 1) dx (a product window has no derivative rule of its own)."""
+    (x,), (dx,) = primals, tangents
+    p = _powers(n, x)
+    k = jnp.arange(n + 1, dtype=x.dtype).reshape((n + 1,) + (1,) * x.ndim)
+    below = jnp.concatenate([jnp.zeros((1,) + x.shape, x.dtype), p[:-1]])
+    return p, k * below * dx[None]
 
 
 @functools.cache

@@ -127,12 +127,12 @@ def _critical_point(d1: jax.Array, d2: jax.Array) -> jax.Array:
 
 def _split(c: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
     """De Casteljau split of Bernstein coefficients c (m + 1, ...) at u (...): left, right."""
-    levels = [c[i] for i in range(c.shape[0])]
-    left, right = [levels[0]], [levels[-1]]
-    while len(levels) > 1:
-        levels = [(1.0 - u) * a + u * b for a, b in zip(levels[:-1], levels[1:], strict=True)]
-        left.append(levels[0])
-        right.append(levels[-1])
+    level = c  # each level is one array op (not one per coefficient): fewer kernels to compile
+    left, right = [level[0]], [level[-1]]
+    while level.shape[0] > 1:
+        level = (1.0 - u[None]) * level[:-1] + u[None] * level[1:]
+        left.append(level[0])
+        right.append(level[-1])
     return jnp.stack(left), jnp.stack(right[::-1])
 
 

@@ -207,4 +207,7 @@ def meet_boundary_conditions(coeffs: jax.Array, problems: SegmentProblem, k: int
     d_k = (r2 - (k + 1) * r1) / (n - 2 * k)
     d_n = r1 - d_k
     ok = jnp.isfinite(d_k) & jnp.isfinite(d_n)
-    return coeffs.at[:, k].add(jnp.where(ok, d_k, 0.0)).at[:, n - k].add(jnp.where(ok, d_n, 0.0))
+    col = jnp.arange(n + 1)[None, :]  # one elementwise update, not two scatters
+    fix = jnp.where(col == k, jnp.where(ok, d_k, 0.0)[:, None],
+                    jnp.where(col == n - k, jnp.where(ok, d_n, 0.0)[:, None], 0.0))  # fmt: skip
+    return coeffs + fix

@@ -264,7 +264,7 @@ def _select(fam: jax.Array, per_family: list[jax.Array]) -> jax.Array:
 def _row_at(lay: Layout, prob: Problem, fam, tau, sgn):
     """Row (k, B) and right-hand side (B,) of a row of any kind at (fam, tau, sgn), each (B,)."""
     dtype = tau.dtype
-    basis = bz.basis_values(lay.m, tau)  # (m + 1, B)
+    basis = jnp.broadcast_to(bz.basis_values(lay.m, tau), (lay.m + 1,) + fam.shape)  # (m + 1, B)
     poly = fam < 3
     zparts = [kn.cmv(lay.qc[f].T, basis) for f in range(3)]  # (d, B) each
     scale = _select(fam, [prob.scale[0], prob.scale[1], prob.scale[2]])
@@ -334,7 +334,8 @@ def _initial_state(lay: Layout, prob: Problem, penalty: float) -> _State:
             sgn = sgn.at[0].set(jnp.where(end >= 0, 1.0, -1.0).astype(dtype))
         y = jnp.asarray(ya_c, dtype)[:, None] * w_a + jnp.asarray(yj_c, dtype)[:, None] * w_j
         y = y.at[-1].add(penalty)  # the sigma >= 0 row carries the least-violation weight
-        _, hb = _row_at(lay, prob, fam, tau, sgn)
+        # The points as a constant column: their basis is computed once, at trace time.
+        _, hb = _row_at(lay, prob, fam, jnp.asarray(tau_c, dtype)[:, None], sgn)
         dual = -kn.dot(hb, y)
         # The z-columns of jerk rows carry 1 / jmax: binv = S^-1 binv_c, S = diag(1/jmax on z).
         unscale = jnp.concatenate([jnp.broadcast_to(1.0 / prob.scale[2], (d, batch)),
@@ -769,16 +770,23 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     per = -(-settings.exchange_pivots // rounds)
 
     def exchange_round(carry):
-        st, r = carry
+        st, r, best, best_v = carry
         st = st._replace(done=jnp.zeros_like(st.done))
-        return refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1), r + 1
+        st = refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1)
+        # Each segment keeps the state of its round of least continuous violation: in float32
+        # a pivot on a nearly singular basis can undo what the rounds before it found.
+        v = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
+        better = v <= best_v
+        best = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), st, best)
+        return st, r + 1, best, jnp.where(better, v, best_v)
 
     def more(carry):
         # Another round while some segment of the tile found a violated candidate in the last.
-        st, r = carry
+        st, r, _, _ = carry
         return (r == 0) | (jnp.any(~st.done) & (r < rounds))
 
-    st, _ = jax.lax.while_loop(more, exchange_round, (st, jnp.int32(0)))
+    inf = jnp.full(st.done.shape, jnp.inf, st.x.dtype)
+    _, _, st, _ = jax.lax.while_loop(more, exchange_round, (st, jnp.int32(0), st, inf))
     st = refine(lay, prob, st)
     viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
     pts0 = active_points(lay, prob, st, settings)
