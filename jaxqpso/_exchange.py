@@ -26,6 +26,9 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    1e-8 for almost all segments within 24-32 pivots (the convergence is linear: a maximum
    between grid points stays represented by two nearby rows); a Newton finish on the local
    reduction (`newton_finish`) then makes the last digits quadratic where it is no worse.
+   Each segment keeps the state of its round of least continuous violation: in float32 a
+   pivot on a nearly singular basis (two rows at nearly the same time) can undo what the
+   rounds before it found (README, "Throughput, compilation and memory").
 
 The solver does not certify anything: `_certificate` proves the final plan's limits on hulls,
 and the caller shrinks the limits by a small margin beforehand so that what remains of the
