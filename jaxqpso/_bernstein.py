@@ -203,20 +203,25 @@ def basis_values(n: int, tau: jax.Array) -> jax.Array:
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _powers(n: int, x: jax.Array) -> jax.Array:
-    """(n + 1, *x.shape) powers x**0 .. x**n as running products in one product window: the
-    same products, in the same order, as a Python chain x * x * ..., which XLA:CPU compiles
-    into one kernel per power."""
-    ones = jnp.ones((1,) + x.shape, x.dtype)
-    stack = jnp.concatenate([ones, jnp.broadcast_to(x, (n,) + x.shape)])
-    dims = (n + 1,) + (1,) * x.ndim
-    pad = ((n, 0),) + ((0, 0),) * x.ndim
-    return jax.lax.reduce_window(stack, jnp.array(1, x.dtype), jax.lax.mul, dims,
-                                 (1,) * stack.ndim, pad)  # fmt: skip
+    """(n + 1, *x.shape) powers x**0 .. x**n: power k is the product over j < n of x where
+    j < k and 1 elsewhere, one masked product reduction for all of them.
+
+    Multiplying by 1 is exact, so each power has the bits of the Python chain x * x * ...
+    (tests/test_bernstein.py), which XLA:CPU compiles into one kernel per power; the
+    reduction is one kernel, vectorised over the points. A product window
+    (`lax.reduce_window`) computes the same products in one kernel too, but XLA:CPU runs it
+    as scalar loops: the exact solver, which evaluates bases in every polish step, ran ~1.5x
+    slower with it (float32, 4,096 segments, 2-core CPU, check runs; the committed effect is
+    in bench/results/core_speed.md)."""
+    lift = (1,) * x.ndim
+    below = (np.arange(n)[None, :] < np.arange(n + 1)[:, None]).reshape((n + 1, n) + lift)
+    return jnp.prod(jnp.where(below, x[None, None], jnp.ones((), x.dtype)), axis=1)
 
 
 @_powers.defjvp
 def _powers_jvp(n, primals, tangents):
-    """d(x**k) = k x**(k - 1) dx (a product window has no derivative rule of its own)."""
+    """d(x**k) = k x**(k - 1) dx: the power rule, where the general derivative of `jnp.prod`
+    would trace cumulative products of the masked factors into every gradient programme."""
     (x,), (dx,) = primals, tangents
     p = _powers(n, x)
     k = jnp.arange(n + 1, dtype=x.dtype).reshape((n + 1,) + (1,) * x.ndim)
