@@ -2,6 +2,7 @@
 
 import os
 
+import chex
 import jax
 import pytest
 
@@ -41,3 +42,19 @@ def shared_compilation_cache(tmp_path_factory):
     # test compiled would be reused in a subprocess (or the other way round).
     os.environ["JAX_NUMPY_RANK_PROMOTION"] = "raise"
     yield
+
+
+@pytest.fixture(scope="session")
+def exact_in_jit():
+    """`plan_segments(problem, key=key, solver="exact", tile=8)` inside a user's `jax.jit`,
+    traced at most once per worker (`chex.assert_max_traces`): the tests that plan inside jit
+    share this one programme (tests/test_core.py, tests/test_reliability.py), and a retrace
+    when only the data change fails them."""
+    from jaxqpso import plan_segments
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def planned(problem, key):
+        return plan_segments(problem, key=key, solver="exact", tile=8)
+
+    return planned

@@ -7,8 +7,10 @@ folder of this session), so that the same planner compiled twice is compiled onc
 
 Everything else goes through `cli.main` in this process (`call`): the same parsing, planning
 and writing, without starting Python and JAX again for each command, and with the compiled
-planners shared by the tests of this worker. Inputs are small and the swarm short (`FAST`):
-these tests check the command line, not the planner's optimality.
+planners shared by the tests of this worker. Inputs are small and planned at the default
+settings: the tile programmes are then those that the other test files compile too, and the
+session's compilation cache compiles each once. These tests check the command line, not the
+planner's optimality.
 """
 
 import json
@@ -24,7 +26,6 @@ from jaxqpso import cli, reference
 from jaxqpso._io import read_plans, read_segments
 from jaxqpso._problem import FIELDS
 
-FAST = ["--num-iters", "10", "--num-particles", "8", "--degree", "5"]
 HEADER = ",".join(FIELDS)
 TABLE1 = "100,300,-350,-800,-50,0,6,800,400,200"
 
@@ -95,7 +96,7 @@ def one_call(tmp_path_factory, env):
     """The ten segments planned in one call (the default chunk size), written as JSON."""
     folder = tmp_path_factory.mktemp("plan")
     src = segments_csv(folder / "segments.csv")
-    result = run(env, "plan", src, "-o", folder / "one.json", "--seed", 3, *FAST)
+    result = run(env, "plan", src, "-o", folder / "one.json", "--seed", 3)
     return folder, src, result
 
 
@@ -115,7 +116,7 @@ def test_plan_writes_plans_that_an_independent_check_confirms(one_call):
     assert np.array_equal(per_limit.max(axis=0) > 0, ~fields["feasible"])
     np.testing.assert_allclose(per_limit.max(axis=0), fields["max_violation"], rtol=1e-6)
     coeffs = fields["coeffs"]
-    assert coeffs.shape == (10, 6)  # degree 5
+    assert coeffs.shape == (10, 11)  # degree 10, the default
     # Independent float64 NumPy check by dense evaluation (jaxqpso.reference).
     check = reference.dense_check(problem, coeffs)
     assert np.all(check.boundary_error < 1e-4), check.boundary_error  # float32 plans
@@ -135,7 +136,7 @@ def test_plan_in_chunks_equals_one_call(one_call, capsys):
     # Chunks of 4: two full chunks and a padded one; CSV output; a figure of two rows.
     chunked = call(
         capsys, "plan", src, "-o", folder / "chunked.csv", "--seed", 3, "--chunk-size", 4,
-        "--plot", folder / "rows.svg", "--rows", "1,2", "--units", "rad", *FAST,
+        "--plot", folder / "rows.svg", "--rows", "1,2", "--units", "rad",
     )  # fmt: skip
     assert chunked.returncode == 0, chunked.stderr
     assert "planning |" in chunked.stderr  # the progress bar
@@ -185,7 +186,7 @@ def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, capsys)
         "outwards,0,1,0.5,1,0,0,1,1,10\n"
     )
     out = tmp_path / "shortest.csv"
-    result = call(capsys, "plan", src, "-o", out, "--min-duration", "--degree", "6", "-q")
+    result = call(capsys, "plan", src, "-o", out, "--min-duration", "-q")
     assert result.returncode == 0, result.stderr
     assert "shortest durations of 2 segments" in result.stdout
     ids, fields = read_plans(out)
@@ -213,13 +214,13 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     fresh = {k: v for k, v in env.items() if not k.startswith("JAX_PERSISTENT")}
     fresh.pop("JAX_COMPILATION_CACHE_DIR")
     fresh["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
-    first = run(fresh, "plan", src, "-o", tmp_path / "1.json", "-q", *FAST)
+    first = run(fresh, "plan", src, "-o", tmp_path / "1.json", "-q")
     assert first.returncode == 0, first.stderr
     folder = tmp_path / "xdg" / "jaxqpso" / "jax"
     assert folder.is_dir() and any(folder.iterdir())
     exported = list((tmp_path / "xdg" / "jaxqpso" / "exported").glob("*.jax-exported"))
     assert len(exported) == 1, exported  # one tile programme
-    second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q", *FAST)
+    second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q")
     assert second.returncode == 0, second.stderr
     assert (tmp_path / "2.json").read_bytes() == (tmp_path / "1.json").read_bytes()
     fresh["XDG_CACHE_HOME"] = str(tmp_path / "check")
@@ -239,7 +240,10 @@ def test_plan_suggests_durations_for_infeasible_rows(tmp_path, capsys):
     src.write_text("id," + HEADER + "\n" + f"ok,{TABLE1}\n"
                    + "short,100,300,-350,-800,-50,0,4,800,400,200\n")
     out = tmp_path / "suggested.csv"
-    result = call(capsys, "plan", src, "-o", out, "--suggest-duration", "-q", *FAST)
+    # Chunks of 8: the suggestions plan in tiles of 8 (default_tile of the chunk size), the
+    # exact programme that the other small float32 plans of the suite compile.
+    result = call(capsys, "plan", src, "-o", out, "--suggest-duration", "--chunk-size", "8",
+                  "-q")
     assert result.returncode == 0, result.stderr
     _, fields = read_plans(out)
     assert bool(fields["feasible"][0]) and not fields["feasible"][1]
@@ -297,7 +301,7 @@ def test_path_plans_and_samples(tmp_path, capsys):
     )
     result = call(
         capsys, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "5", "--amax", "4,4",
-        "--jmax", 50, "--rate", 10, "-s", tmp_path / "samples.csv", *FAST,
+        "--jmax", 50, "--rate", 10, "-s", tmp_path / "samples.csv",
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     # One record per segment and joint, with its via states: a segment file again.
@@ -326,7 +330,7 @@ def test_path_without_times_is_retimed(tmp_path, capsys):
         "shoulder,elbow\n" + "".join(f"{a:.17g},{b:.17g}\n" for a, b in q)
     )
     result = call(capsys, "path", path, "-o", tmp_path / "plan.csv", "--vmax", "1", "--amax", "2",
-                 "--jmax", "10", "--degree", "6")
+                 "--jmax", "10")
     assert result.returncode == 0, result.stderr
     assert "retimed the path" in result.stdout
     ids, fields = read_plans(tmp_path / "plan.csv")
@@ -348,7 +352,7 @@ def test_path_error_names_file_column_time_and_a_fix(tmp_path, capsys):
     path.write_text("t,shoulder,elbow\n" + "".join(
         f"{a:.17g},{a:.17g},{np.sin(3 * a):.17g}\n" for a in t))
     result = call(capsys, "path", path, "-o", tmp_path / "p.csv", "--vmax", "5,1.5", "--amax", "50",
-                 "--jmax", "500", *FAST)
+                 "--jmax", "500")
     assert result.returncode == 2
     assert "fast.csv, column elbow, t = 0: the velocity estimated by the cubic spline" in (
         result.stderr)
@@ -361,7 +365,7 @@ def test_path_jerk_continuous(tmp_path, capsys):
     path = tmp_path / "c3.csv"
     path.write_text("t,q\n0,0\n1,0.5\n2,2\n")
     result = call(capsys, "path", path, "-o", tmp_path / "p.json", "--vmax", "5", "--amax", "10",
-                 "--jmax", "50", "--degree", "6", "--jerk-continuous")
+                 "--jmax", "50", "--jerk-continuous")
     assert result.returncode == 0, result.stderr
     problems, _ = read_segments(tmp_path / "p.json")
     _, fields = read_plans(tmp_path / "p.json")
@@ -372,11 +376,11 @@ def test_path_jerk_continuous(tmp_path, capsys):
 
 
 def test_demo_writes_summary_plans_and_figure(tmp_path, capsys):
-    result = call(capsys, "demo", "--out", tmp_path / "demo", "--parts", "table1", *FAST)
+    result = call(capsys, "demo", "--out", tmp_path / "demo", "--parts", "table1")
     assert result.returncode == 0, result.stderr
     assert "Table 1 segment" in result.stdout
     _, fields = read_plans(tmp_path / "demo" / "table1_plans.json")
-    assert fields["coeffs"].shape == (len(cli.DEMO_DURATIONS), 6)
+    assert fields["coeffs"].shape == (len(cli.DEMO_DURATIONS), 11)
     # The Table 1 plan meets its boundary accelerations exactly (they are coefficients).
     np.testing.assert_array_equal(fields["coeffs"][:, 0], -350.0)
     assert (tmp_path / "demo" / "table1.png").read_bytes()[:4] == b"\x89PNG"

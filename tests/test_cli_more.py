@@ -10,7 +10,6 @@ import jaxqpso
 from jaxqpso import cli
 from jaxqpso._problem import FIELDS
 
-FAST = ["--num-iters", "10", "--num-particles", "8", "--degree", "5"]
 HEADER = ",".join(FIELDS)
 
 
@@ -29,7 +28,7 @@ def test_interrupted_plan_resumes_to_the_same_file(tmp_path, capsys, monkeypatch
     only the rest and writes the same bytes as a run without interruption; a checkpoint of other
     options is refused."""
     src = _segments(tmp_path / "s.csv")
-    argv = ["--no-cache", "plan", str(src), "--chunk-size", "4", "--seed", "3", "-q", *FAST]
+    argv = ["--no-cache", "plan", str(src), "--chunk-size", "4", "--seed", "3", "-q"]
     full, out = tmp_path / f"full{ext}", tmp_path / f"out{ext}"
     assert cli.main([*argv, "-o", str(full)]) == 0
     real = jaxqpso.plan_segments

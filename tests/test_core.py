@@ -7,7 +7,6 @@ degree (1,001 points, `reference.sampled_lp`), gradients against central finite 
 
 import os
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,6 +18,11 @@ from jaxqpso import _certificate as cert
 from jaxqpso import _kernels as kn
 
 FIELDS = reference.FIELDS
+
+
+# The tile of this file's float64 exact plans: that of its single-segment ones and of
+# tests/test_path.py's, so that one float64 exact programme is compiled for them all.
+TILE64 = 8
 
 
 def _problem(ps, dtype, index=slice(None)):
@@ -100,7 +104,8 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set):
     feasible), every problem the dense LP solves with a 0.5 % margin is certified, and the
     certified peak is within 5e-4 of the LP optimum at the median and 5e-3 at the maximum."""
     ps, sols = lp_set
-    plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact")
+    plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
+                         tile=TILE64)
     feasible = np.asarray(plan.feasible)
     chk = reference.dense_check(ps, np.asarray(plan.coeffs), 20001)
     assert np.all(chk.max_violation[feasible] <= 1e-9)
@@ -125,7 +130,8 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set):
 
 def test_exact_plan_meets_boundary_conditions_and_reports_violation(x64):
     ps = reference.random_problems(3, 16)
-    plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact")
+    plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
+                         tile=TILE64)
     chk = reference.dense_check(ps, np.asarray(plan.coeffs), 4001)
     assert chk.boundary_error.max() <= 1e-8
     # The reported violation bounds the dense one from above and is tight to 1e-4.
@@ -199,16 +205,12 @@ def test_gradients_match_central_differences(x64):
 # --------------------------------------------------------------------------- transforms, batching
 
 
-def test_no_retrace_when_only_the_data_change():
+def test_no_retrace_when_only_the_data_change(exact_in_jit):
+    """Inside a user's jit: new data of the same shape, and a new key, trace nothing again
+    (the fixture allows one trace)."""
     ps = reference.random_problems(5, 8)
-
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def run(p):
-        return plan_segments(p, key=jax.random.key(0), solver="exact", check=False, tile=8)
-
-    a = run(_problem(ps, jnp.float32))
-    b = run(_problem(reference.random_problems(6, 8), jnp.float32))
+    a = exact_in_jit(_problem(ps, jnp.float32), jax.random.key(0))
+    b = exact_in_jit(_problem(reference.random_problems(6, 8), jnp.float32), jax.random.key(1))
     assert not np.array_equal(np.asarray(a.coeffs), np.asarray(b.coeffs))
 
 
@@ -279,7 +281,7 @@ def test_tiles_run_in_threads_give_the_same_bits(monkeypatch, x64):
 
     ps = reference.random_problems(9, 200)
     p = _problem(ps, jnp.float64)
-    kw = dict(key=jax.random.key(0), solver="exact", tile=64)
+    kw = dict(key=jax.random.key(0), solver="exact", tile=TILE64)
     threaded = plan_segments(p, **kw)
     assert _segment._tile_workers(3) == min(3, len(os.sched_getaffinity(0)))
     monkeypatch.setattr(_segment, "_tile_workers", lambda count: 1)
@@ -352,12 +354,16 @@ def test_small_solve_against_numpy(x64):
     assert not np.all(np.isfinite(x[-1]))
 
 
-def test_single_segment_and_float32_float64_agree(x64):
+def test_single_segment_and_float32_float64_agree(request):
+    # float32 before float64 is enabled: the float32 tile programme of the other small exact
+    # plans here (with x64 enabled a float32 plan traces and compiles anew; that float32
+    # inputs keep their dtype then is tests/test_validate.py's).
     p = SegmentProblem(0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 1.2, 2.0, 6.0, 60.0)
-    f64 = plan_segments(p, key=jax.random.key(0), solver="exact")
     f32 = plan_segments(
         SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0), solver="exact"
     )
+    request.getfixturevalue("x64")
+    f64 = plan_segments(p, key=jax.random.key(0), solver="exact")
     assert f64.coeffs.dtype == jnp.float64 and f32.coeffs.dtype == jnp.float32
     assert bool(f64.feasible) and bool(f32.feasible)
     np.testing.assert_allclose(

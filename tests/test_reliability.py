@@ -164,7 +164,7 @@ def test_plan_path_bad_input_names_field_and_index(no_compile, kwargs, match):
         plan_path(times, positions, key=jax.random.key(0), **args)
 
 
-def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free():
+def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free(exact_in_jit):
     """Under jax.jit values cannot be checked: invalid rows give feasible=False, zero coeffs and
     an infinite violation; no output is NaN, and the valid rows are those planned outside jit."""
     rows = [dict(TABLE1) for _ in range(8)]
@@ -178,7 +178,7 @@ def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free():
     # The exact solver alone: the handling of invalid rows is common to every solver
     # (_segment._plan_tile), and it compiles in half the time of the default pipeline.
     kw = dict(solver="exact", tile=8)
-    plan = host(jax.jit(lambda p, k: plan_segments(p, key=k, **kw))(problem, jax.random.key(0)))
+    plan = host(exact_in_jit(problem, jax.random.key(0)))
     for name, x in plan._asdict().items():
         assert not np.isnan(np.asarray(x, np.float64)).any(), name
     assert plan.feasible.tolist() == [True] + [False] * 6 + [True]
