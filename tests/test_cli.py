@@ -173,6 +173,25 @@ def test_plan_in_chunks_equals_one_call(one_call, capsys):
     assert np.all(check.max_violation[ok] <= 1e-5), check.max_violation[ok]
 
 
+def test_planner_options_reach_the_planner(tmp_path, capsys, monkeypatch):
+    """--degree, --num-particles, --num-iters, --objective and --method are what `plan` passes
+    to plan_segments (seen by a stand-in that interrupts before anything is compiled)."""
+    src = segments_csv(tmp_path / "segments.csv")
+    seen = []
+
+    def interrupted(*args, **kwargs):
+        seen.append(kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(jaxqpso, "plan_segments", interrupted)
+    result = call(capsys, "plan", src, "-o", tmp_path / "p.json", "--degree", "7",
+                  "--num-particles", "4", "--num-iters", "3", "--objective", "peak_jerk",
+                  "--method", "qpso", "-q")  # fmt: skip
+    assert result.returncode == cli.EXIT_INTERRUPTED, result.stderr
+    want = dict(degree=7, num_particles=4, num_iters=3, objective="peak_jerk", method="qpso")
+    assert len(seen) == 1 and {k: seen[0].get(k) for k in want} == want, seen
+
+
 def test_plan_min_duration_writes_certified_shortest_durations(tmp_path, capsys):
     """--min-duration on a file without a duration column: Table 1 gets a duration at or
     above ruckig's time-optimal 5.238 s whose written plan the independent check confirms; a
