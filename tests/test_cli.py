@@ -380,11 +380,12 @@ def test_path_error_names_file_column_time_and_a_fix(tmp_path, capsys):
 
 
 def test_path_jerk_continuous(tmp_path, capsys):
-    """path --jerk-continuous: the written plans' jerk is equal on both sides of the via."""
+    """path --jerk-continuous: the written plans' jerk is equal on both sides of the via.
+    In float64: the tile programme of tests/test_path.py's boundary-jerk plans."""
     path = tmp_path / "c3.csv"
     path.write_text("t,q\n0,0\n1,0.5\n2,2\n")
     result = call(capsys, "path", path, "-o", tmp_path / "p.json", "--vmax", "5", "--amax", "10",
-                 "--jmax", "50", "--jerk-continuous")
+                 "--jmax", "50", "--jerk-continuous", "--float64")
     assert result.returncode == 0, result.stderr
     problems, _ = read_segments(tmp_path / "p.json")
     _, fields = read_plans(tmp_path / "p.json")
