@@ -290,7 +290,7 @@ def plan_path(
     >>> import jax, jax.numpy as jnp
     >>> t = jnp.linspace(0.0, 2.0, 5)
     >>> q = jnp.stack([jnp.sin(t), t**2], axis=1)
-    >>> plan = plan_path(t, q, vmax=5.0, amax=5.0, jmax=20.0, key=jax.random.key(0), num_iters=40)
+    >>> plan = plan_path(t, q, vmax=5.0, amax=5.0, jmax=20.0, key=jax.random.key(0))
     >>> plan.coeffs.shape, bool(plan.feasible.all())
     ((4, 2, 11), True)
     """
@@ -418,7 +418,7 @@ def sample_path(plan: PathPlan, t: jax.Array) -> tuple[jax.Array, jax.Array, jax
     >>> import jax, jax.numpy as jnp
     >>> t = jnp.linspace(0.0, 2.0, 5)
     >>> q = jnp.stack([t, -t], axis=1)  # a constant-velocity move is planned exactly
-    >>> plan = plan_path(t, q, vmax=5.0, amax=5.0, jmax=20.0, key=jax.random.key(0), num_iters=40)
+    >>> plan = plan_path(t, q, vmax=5.0, amax=5.0, jmax=20.0, key=jax.random.key(0))
     >>> p, v, a, j = sample_path(plan, jnp.asarray([0.25, 2.0]))
     >>> jnp.round(p, 4).tolist()
     [[0.25, -0.25], [2.0, -2.0]]

@@ -245,8 +245,9 @@ def test_sample_path_no_retrace_and_jit(case):
 def test_float32_small_path():
     times = jnp.linspace(0.0, 2.0, 5)
     q = jnp.stack([jnp.sin(times), times**2], axis=1)
-    # The settings of plan_path's doctest, whose compiled planner this test reuses.
-    plan = plan_path(times, q, vmax=5.0, amax=5.0, jmax=20.0, key=jax.random.key(0), num_iters=40)
+    # The defaults, as in plan_path's doctest: 8 segments plan in the default float32 tile
+    # programme of tests/test_segment.py and the CLI tests.
+    plan = plan_path(times, q, vmax=5.0, amax=5.0, jmax=20.0, key=jax.random.key(0))
     assert plan.coeffs.dtype == jnp.float32
     assert bool(plan.feasible.all())
     p, *_ = sample_path(plan, times)
