@@ -22,7 +22,7 @@ FIELDS = reference.FIELDS
 
 # The tile of this file's float64 exact plans: that of its single-segment ones and of
 # tests/test_path.py's, so that one float64 exact programme is compiled for them all.
-TILE64 = 8
+TILE_F64 = 8
 
 
 def _problem(ps, dtype, index=slice(None)):
@@ -105,7 +105,7 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set):
     certified peak is within 5e-4 of the LP optimum at the median and 5e-3 at the maximum."""
     ps, sols = lp_set
     plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
-                         tile=TILE64)
+                         tile=TILE_F64)
     feasible = np.asarray(plan.feasible)
     chk = reference.dense_check(ps, np.asarray(plan.coeffs), 20001)
     assert np.all(chk.max_violation[feasible] <= 1e-9)
@@ -131,7 +131,7 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set):
 def test_exact_plan_meets_boundary_conditions_and_reports_violation(x64):
     ps = reference.random_problems(3, 16)
     plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
-                         tile=TILE64)
+                         tile=TILE_F64)
     chk = reference.dense_check(ps, np.asarray(plan.coeffs), 4001)
     assert chk.boundary_error.max() <= 1e-8
     # The reported violation bounds the dense one from above and is tight to 1e-4.
@@ -281,7 +281,7 @@ def test_tiles_run_in_threads_give_the_same_bits(monkeypatch, x64):
 
     ps = reference.random_problems(9, 200)
     p = _problem(ps, jnp.float64)
-    kw = dict(key=jax.random.key(0), solver="exact", tile=TILE64)
+    kw = dict(key=jax.random.key(0), solver="exact", tile=TILE_F64)
     threaded = plan_segments(p, **kw)
     assert _segment._tile_workers(3) == min(3, len(os.sched_getaffinity(0)))
     monkeypatch.setattr(_segment, "_tile_workers", lambda count: 1)
