@@ -13,7 +13,8 @@ run here, in the same run. A case that differs reports how many rows differ and 
 relative difference of each field; then the change is a planner change, and its
 quality (bench/core_quality.py) and verification (bench/verify.py) must be measured again.
 
-Usage: python bench/bitwise.py --baseline REV [--count 1000] [--out bitwise]
+Usage: python bench/bitwise.py [--baseline REV] [--count 1000] [--cases a,b] [--out bitwise]
+(the default baseline, HEAD, checks the working tree's uncommitted changes).
 Writes bench/results/<out>.json and .md.
 """
 
@@ -112,7 +113,9 @@ def _run(name: str, problems: str, path: str, tree: str | None) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--baseline", required=False, help="git revision to compare with")
+    ap.add_argument("--baseline", default="HEAD",
+                    help="git revision to compare with (default HEAD: the working tree's "
+                    "uncommitted changes)")  # fmt: skip
     ap.add_argument("--count", type=int, default=1000, help="problems of the tile-512 cases")
     ap.add_argument("--cases", default=",".join(c[0] for c in CASES))
     ap.add_argument("--out", default="bitwise")
@@ -121,8 +124,6 @@ def main() -> None:
     if args.task:
         task(*args.task)
         return
-    if not args.baseline:
-        ap.error("--baseline REV is required")
     import jax
     import jaxlib
     import verify

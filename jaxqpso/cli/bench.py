@@ -20,6 +20,8 @@ def bench_folder() -> str | None:
 # What each benchmark measures, roughly how long it takes on a 2-core CPU, and the modules it
 # needs beyond the runtime dependencies (the `bench` extra: pip install "jaxqpso[bench]").
 BENCHES = {
+    "bitwise": ("whether two revisions plan the same bits (default: against HEAD)", "10 min",
+                ()),
     "c3_paths": ("what jerk continuity costs: C2 against C3 paths", "2 min", ()),
     "cli_stream": ("bulk files: peak memory of plan and plan --check against the file's size",
                    "10 min", ()),
