@@ -233,13 +233,17 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     fresh = {k: v for k, v in env.items() if not k.startswith("JAX_PERSISTENT")}
     fresh.pop("JAX_COMPILATION_CACHE_DIR")
     fresh["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
-    first = run(fresh, "plan", src, "-o", tmp_path / "1.json", "-q")
+    # A short swarm (jerk_squared plans with the swarm alone): this cache is the test's own, so
+    # nothing is shared with the suite's programmes, and this one compiles in a third of the time
+    # of the default pipeline's.
+    quick = ("--objective", "jerk_squared", "--num-iters", "4")
+    first = run(fresh, "plan", src, "-o", tmp_path / "1.json", "-q", *quick)
     assert first.returncode == 0, first.stderr
     folder = tmp_path / "xdg" / "jaxqpso" / "jax"
     assert folder.is_dir() and any(folder.iterdir())
     exported = list((tmp_path / "xdg" / "jaxqpso" / "exported").glob("*.jax-exported"))
     assert len(exported) == 1, exported  # one tile programme
-    second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q")
+    second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q", *quick)
     assert second.returncode == 0, second.stderr
     assert (tmp_path / "2.json").read_bytes() == (tmp_path / "1.json").read_bytes()
     fresh["XDG_CACHE_HOME"] = str(tmp_path / "check")

@@ -221,20 +221,23 @@ def test_plans_under_vmap_and_scan_match_the_batch():
     kw = dict(key=jax.random.key(0), solver="exact", check=False, tile=8)
     direct = plan_segments(p, **kw)
     stacked = jax.tree_util.tree_map(lambda x: x.reshape(3, 2), p)
-    mapped = jax.vmap(lambda q: plan_segments(q, **kw))(stacked)
-    _, scanned = jax.lax.scan(lambda c, q: (c, plan_segments(q, **kw)), 0, stacked)
+    # Both transforms in one programme (one compile): a scan over the 3 rows of `stacked`
+    # whose body vmaps the planner over a row's 2 problems (each a problem of batch shape ()).
+    _, scanned = jax.lax.scan(
+        lambda c, q: (c, jax.vmap(lambda r: plan_segments(r, **kw))(q)), 0, stacked
+    )
+    assert scanned.coeffs.shape == (3, 2, direct.coeffs.shape[-1])
     # Under vmap/scan the tile compiles inside the caller's programme: rounding differs, and
     # where the optimum is not unique (float32, tie-break 1e-5) so may the coefficients; the
     # certified peak and feasibility agree.
-    for other in (mapped, scanned):
-        np.testing.assert_allclose(
-            np.asarray(other.peak_acceleration).reshape(6),
-            np.asarray(direct.peak_acceleration),
-            rtol=2e-4,
-        )
-        np.testing.assert_array_equal(
-            np.asarray(other.feasible).reshape(6), np.asarray(direct.feasible)
-        )
+    np.testing.assert_allclose(
+        np.asarray(scanned.peak_acceleration).reshape(6),
+        np.asarray(direct.peak_acceleration),
+        rtol=2e-4,
+    )
+    np.testing.assert_array_equal(
+        np.asarray(scanned.feasible).reshape(6), np.asarray(direct.feasible)
+    )
 
 
 def test_plans_agree_across_batch_sizes_and_tiles():

@@ -111,7 +111,9 @@ def test_other_objectives_improve_on_the_minimum_norm_start(x64, objective):
     ps, _ = _problem_set()
     sub = {f: ps[f][:20] for f in reference.FIELDS}
     prob = _as_problem(sub, jnp.float64)
-    plan = plan_segments(prob, key=jax.random.key(2), objective=objective)
+    # Tiles of 8 (the batch of 20 would take one of 64): these objectives' programmes are
+    # compiled for this test only, and a tile of 8 compiles faster.
+    plan = plan_segments(prob, key=jax.random.key(2), objective=objective, tile=8)
     start = np.asarray(bz.particular_coeffs(prob, DEGREE))
 
     def measured(coeffs):
