@@ -20,11 +20,13 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    depend on the other segments of its tile).
 2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8 that stop
    once every segment of the tile is done, whose entering row is found in continuous time:
-   the candidates are the maxima of each family near each basis row and near each family's
-   worst grid point, each located by Newton's method on the polynomial's
-   derivative (`polish`). The violation between grid points falls from about 1e-3 to below
-   1e-8 for almost all segments within 24-32 pivots (the convergence is linear: a maximum
-   between grid points stays represented by two nearby rows); a Newton finish on the local
+   the candidates are the maxima of each family near each basis row, near each family's
+   worst grid point and near the grid point whose neighbourhood holds its most violated
+   maximum by a quadratic model (`_grid_estimate`: a maximum between grid points that is
+   neither of the others would otherwise go unpriced), each located by Newton's method on the
+   polynomial's derivative (`polish`). The violation between grid points falls from about
+   1e-3 to below 1e-8 for almost all segments within 24-32 pivots (the convergence is linear:
+   a maximum between grid points stays represented by two nearby rows); a Newton finish on the local
    reduction (`newton_finish`) then makes the last digits quadratic where it is no worse.
    Each segment keeps the state of its round of least continuous violation: in float32 a
    pivot on a nearly singular basis (two rows at nearly the same time) can undo what the
@@ -519,33 +521,64 @@ def polish(lay: Layout, polys: tuple, tau, sgn, steps: int):
     return tau
 
 
-def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
-    """Polished candidate maxima: (fam, tau, sgn, residual), each (C, B), C = 3 + k.
+def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, coef, x) -> jax.Array:
+    """(g, B) residuals of family f's largest |value| near each grid point, by a quadratic model.
 
-    The candidates are the maxima near each polynomial basis row and near each family's most
-    violated grid point, located by `polish`.
+    At grid point i, with value v, slope v' and curvature v'' of the (row-scaled) polynomial,
+    |v| grows by at most the quadratic's gain within one grid spacing where the curvature bends
+    toward zero (sign(v) v'' < 0); elsewhere the grid value is kept. A maximum that lies
+    between grid points and over the limit is then seen even where another grid point is the
+    most violated: the exchange priced only that one per family and missed such maxima (seed 7,
+    problem 5 of bench/core_quality.py: |v| 2.9 % over vmax between two grid points while the
+    worst grid point was elsewhere; the plan came back infeasible in float64).
+    """
+    tau = np.asarray(lay.tau)
+    dtype = x.dtype
+    step_max = np.maximum(np.r_[np.diff(tau), 0.0], np.r_[0.0, np.diff(tau)])[:, None]
+    d1 = kn.cmv(bz.basis_matrix(lay.m - 1, tau) @ lay.dq1, coef)
+    d2 = kn.cmv(bz.basis_matrix(lay.m - 2, tau) @ lay.dq2, coef)
+    v = vals * prob.scale[f]
+    side = jnp.where(v >= 0, 1.0, -1.0).astype(dtype)
+    bends = side * d2 < 0
+    h = jnp.asarray(step_max, dtype)
+    step = jnp.clip(-d1 / jnp.where(bends, d2, 1.0), -h, h)
+    gain = jnp.where(bends, side * (d1 * step + 0.5 * d2 * step * step), 0.0)
+    return _score(f, jnp.abs(v) + jnp.maximum(gain, 0.0), x, prob, lay.d)
+
+
+def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
+    """Polished candidate maxima: (fam, tau, sgn, residual), each (C, B), C = 6 + k.
+
+    The candidates are the maxima near each polynomial basis row and, per family, near the most
+    violated grid point and near the grid point of `_grid_estimate`'s most violated maximum,
+    located by `polish`.
     """
     x = st.x
     d = lay.d
     g = lay.tau.shape[0]
     vals, res = _grid_values(lay, prob, offsets, x)
+    coefs = family_coefs(lay, prob, x)
     gfam, gtau, gsgn = [], [], []
     for f in range(3):
-        _, i = kn.lead_argmin(res[f * g : (f + 1) * g])
-        v = jnp.take_along_axis(vals[f * g : (f + 1) * g], i[None], axis=0)[0]
-        gfam.append(jnp.full_like(i, f))
-        gtau.append(jnp.asarray(lay.tau, x.dtype)[i])
-        gsgn.append(jnp.where(v >= 0, 1.0, -1.0).astype(x.dtype))
+        rows = slice(f * g, (f + 1) * g)
+        # Two grid candidates per family: the most violated grid point, and the grid point
+        # whose neighbourhood holds the most violated maximum by a quadratic model (below).
+        for r in (res[rows], _grid_estimate(lay, prob, f, vals[rows], coefs[f], x)):
+            _, i = kn.lead_argmin(r)
+            v = jnp.take_along_axis(vals[rows], i[None], axis=0)[0]
+            gfam.append(jnp.full_like(i, f))
+            gtau.append(jnp.asarray(lay.tau, x.dtype)[i])
+            gsgn.append(jnp.where(v >= 0, 1.0, -1.0).astype(x.dtype))
     poly = st.fam < 3
     fam = jnp.concatenate([jnp.stack(gfam), jnp.where(poly, st.fam, ACC)], axis=0)
     tau = jnp.concatenate([jnp.stack(gtau), st.tau], axis=0)
     sgn = jnp.concatenate([jnp.stack(gsgn), st.sgn], axis=0)
-    polys = candidate_polys(lay, family_coefs(lay, prob, x), fam)
+    polys = candidate_polys(lay, coefs, fam)
     tau = polish(lay, polys, tau, sgn, steps)
     (val,) = _evaluate(lay, polys, tau, (0,))
     mag = sgn * val
     score = _select(fam, [_score(f, mag, x, prob, d) for f in range(3)])
-    valid = jnp.concatenate([jnp.ones((3,) + poly.shape[1:], bool), poly], axis=0)
+    valid = jnp.concatenate([jnp.ones((len(gfam),) + poly.shape[1:], bool), poly], axis=0)
     resid = jnp.where(valid, score, jnp.inf)
     return fam, tau, sgn, resid
 

@@ -128,6 +128,28 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set):
     np.testing.assert_allclose(np.asarray(plan.peak_acceleration), chk.peak_acceleration, rtol=1e-4)
 
 
+def test_a_maximum_between_grid_points_is_found(x64):
+    """Problem 5 of the seed-7 tuning set (bench/core_quality.py): the dense LP solves it with a
+    0.5 % margin (its optimum is the boundary acceleration a0), but the velocity of the optimal
+    plans touches vmax at several times, and a maximum between two grid points, neither the
+    most violated grid point nor a basis row, went unpriced: the plan came back 2.9 % over vmax
+    and feasible=False. With the grid estimate (`_exchange._grid_estimate`) it is certified,
+    its dense check (20,001 points) holds every limit, and its peak is a0."""
+    row = dict(p0=-0.4455975759872158, v0=0.0, a0=0.1780744939307707, p1=2.0344167670733033,
+               v1=0.02778425736350469, a1=0.0, duration=26.800587350543054,
+               vmax=0.24907305073838087, amax=0.2501337592203911,
+               jmax=0.08454504852012855)  # fmt: skip
+    margin = {k: row[k] * (0.995 if k in ("vmax", "amax", "jmax") else 1.0) for k in row}
+    assert reference.sampled_lp(margin, 10, 1001).status == "optimal"
+    ps = {k: np.array([v]) for k, v in row.items()}
+    plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
+                         tile=TILE_F64)  # fmt: skip
+    assert bool(plan.feasible[0])
+    chk = reference.dense_check(ps, np.asarray(plan.coeffs), 20001)
+    assert chk.max_violation[0] <= 1e-9
+    np.testing.assert_allclose(float(plan.peak_acceleration[0]), row["a0"], rtol=1e-6)
+
+
 def test_exact_plan_meets_boundary_conditions_and_reports_violation(x64):
     ps = reference.random_problems(3, 16)
     plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
