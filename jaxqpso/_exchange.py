@@ -93,6 +93,9 @@ class Layout(NamedTuple):
     dq2: np.ndarray  # (m - 1, m + 1) second derivative map
     qg: np.ndarray  # (3 * g, d) z -> family values on the grid, family-major
     bg: np.ndarray  # (g, m + 1) coefficients -> values on the grid
+    bg1: np.ndarray  # (g, m + 1) coefficients -> first tau-derivatives on the grid
+    bg2: np.ndarray  # (g, m + 1) coefficients -> second tau-derivatives on the grid
+    grid_step: np.ndarray  # (g, 1) the larger spacing to either neighbour of each grid point
     tau: np.ndarray  # (g,) the grid
     half_width: float  # polish bracket: a little more than the largest grid spacing
     starts: tuple  # three (fam (k,), tau (k,), sgn (k,), y_acc (k,), y_jerk (k,), binv (k, k))
@@ -171,14 +174,19 @@ def layout(degree: int, grid: int, jerk_ends: bool = False) -> Layout:
     for fam, tau_s, sgn, y_acc, y_jerk in starts:
         rows = _start_rows(qc, m, d, fam, tau_s, sgn)
         out.append((fam.astype(np.int32), tau_s, sgn, y_acc, y_jerk, np.linalg.inv(rows)))
+    dq1, dq2 = bz.derivative_power(m, 1), bz.derivative_power(m, 2)
+    gaps = np.diff(tau)
     return Layout(
         d=d,
         m=m,
         qc=qc,
-        dq1=bz.derivative_power(m, 1),
-        dq2=bz.derivative_power(m, 2),
+        dq1=dq1,
+        dq2=dq2,
         qg=qg,
         bg=bg,
+        bg1=bz.basis_matrix(m - 1, tau) @ dq1,
+        bg2=bz.basis_matrix(m - 2, tau) @ dq2,
+        grid_step=np.maximum(np.r_[gaps, 0.0], np.r_[0.0, gaps])[:, None],
         tau=tau,
         half_width=1.05 * float(np.max(np.diff(tau))),
         starts=tuple(out),
@@ -525,22 +533,21 @@ def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, coef, x) -> jax.Arr
     """(g, B) residuals of family f's largest |value| near each grid point, by a quadratic model.
 
     At grid point i, with value v, slope v' and curvature v'' of the (row-scaled) polynomial,
-    |v| grows by at most the quadratic's gain within one grid spacing where the curvature bends
-    toward zero (sign(v) v'' < 0); elsewhere the grid value is kept. A maximum that lies
-    between grid points and over the limit is then seen even where another grid point is the
-    most violated: the exchange priced only that one per family and missed such maxima (seed 7,
-    problem 5 of bench/core_quality.py: |v| 2.9 % over vmax between two grid points while the
-    worst grid point was elsewhere; the plan came back infeasible in float64).
+    the maximum nearby is estimated as |v| plus the gain of the quadratic Taylor model within
+    one grid spacing, where the curvature bends back toward zero (sign(v) v'' < 0); elsewhere
+    it is the grid value. An estimate, not a bound: it only chooses which grid point is
+    polished, and the polished maximum's true value is what is priced. With it a maximum
+    between grid points and over the limit is seen where another grid point is the most
+    violated: pricing only that one per family missed such maxima (seed 7, problem 5 of
+    bench/core_quality.py, tests/test_core.py: |v| 2.9 % over vmax between two grid points, the
+    plan infeasible in float64).
     """
-    tau = np.asarray(lay.tau)
     dtype = x.dtype
-    step_max = np.maximum(np.r_[np.diff(tau), 0.0], np.r_[0.0, np.diff(tau)])[:, None]
-    d1 = kn.cmv(bz.basis_matrix(lay.m - 1, tau) @ lay.dq1, coef)
-    d2 = kn.cmv(bz.basis_matrix(lay.m - 2, tau) @ lay.dq2, coef)
+    d1, d2 = kn.cmv(lay.bg1, coef), kn.cmv(lay.bg2, coef)
     v = vals * prob.scale[f]
     side = jnp.where(v >= 0, 1.0, -1.0).astype(dtype)
     bends = side * d2 < 0
-    h = jnp.asarray(step_max, dtype)
+    h = jnp.asarray(lay.grid_step, dtype)
     step = jnp.clip(-d1 / jnp.where(bends, d2, 1.0), -h, h)
     gain = jnp.where(bends, side * (d1 * step + 0.5 * d2 * step * step), 0.0)
     return _score(f, jnp.abs(v) + jnp.maximum(gain, 0.0), x, prob, lay.d)

@@ -234,8 +234,8 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     fresh.pop("JAX_COMPILATION_CACHE_DIR")
     fresh["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
     # A short swarm (jerk_squared plans with the swarm alone): this cache is the test's own, so
-    # nothing is shared with the suite's programmes, and this one compiles in a third of the time
-    # of the default pipeline's.
+    # nothing is shared with the suite's programmes, and a swarm programme compiles faster than
+    # the default pipeline's (bench/core_speed.json: first_call_s per mode, 8 s against 26 s).
     quick = ("--objective", "jerk_squared", "--num-iters", "4")
     first = run(fresh, "plan", src, "-o", tmp_path / "1.json", "-q", *quick)
     assert first.returncode == 0, first.stderr
