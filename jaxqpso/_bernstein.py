@@ -344,8 +344,11 @@ def bernstein_eval(c: jax.Array, tau: jax.Array) -> jax.Array:
     return out
 
 
+@jax.jit
 def evaluate(problems: SegmentProblem, coeffs: jax.Array, t: jax.Array):
     """Position, velocity, acceleration and jerk of planned segments at times t (Eq. 42-44).
+
+    Compiled (`jax.jit`): one programme per shape and dtype, not one per operation.
 
     Args:
       problems: SegmentProblem with batch shape (*batch,).
@@ -418,10 +421,13 @@ def quintic_coeffs(problems: SegmentProblem, dtype=None) -> jax.Array:
     return particular_coeffs(problems, 3, dtype)
 
 
+@functools.partial(jax.jit, static_argnames=("num_grid", "newton_steps", "candidates"))
 def max_abs(
     c: jax.Array, num_grid: int = 129, newton_steps: int = 4, candidates: int = 3
 ) -> jax.Array:
     """Continuous-time max over tau in [0, 1] of |sum_k c_k b_k^m(tau)|: (*batch,).
+
+    Compiled (`jax.jit`, the counts static): one programme per shape, not one per operation.
 
     A uniform grid of `num_grid` points brackets the extrema; the `candidates` largest local
     maxima of |values| on the grid are each located to rounding error by Newton's method on the

@@ -295,8 +295,13 @@ def certify(problems: SegmentProblem, coeffs: jax.Array, cells: int = CELLS, ref
     return Certificate(peak_v, peak_a, peak_j, viol_v, viol_a, viol_j, worst, worst <= 0)
 
 
+@jax.jit
 def certify_any(problems: SegmentProblem, coeffs: jax.Array) -> Certificate:
-    """`certify` for any batch shape: problems broadcast to coeffs' (*batch,), fields (*batch,)."""
+    """`certify` for any batch shape: problems broadcast to coeffs' (*batch,), fields (*batch,).
+
+    Compiled (`jax.jit`, one programme per shape and dtype): called on concrete arrays, the
+    certificate would otherwise run operation by operation, compiling each of its ~40
+    operations for every new shape."""
     batch = coeffs.shape[:-1]
     flat = SegmentProblem(
         *(jnp.broadcast_to(jnp.asarray(f, coeffs.dtype), batch).reshape(-1) for f in problems)

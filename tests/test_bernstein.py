@@ -175,8 +175,8 @@ def test_basis_values_are_the_chained_products_and_differentiate(x64, dtype):
     def value(t):
         return jnp.sum(bz.basis_values(n, t) * c, axis=0)
 
-    grad = jax.vmap(jax.grad(value))(t)
-    hess = jax.vmap(jax.jacfwd(jax.grad(value)))(t)
+    grad = jax.jit(jax.vmap(jax.grad(value)))(t)
+    hess = jax.jit(jax.vmap(jax.jacfwd(jax.grad(value))))(t)
     tol = 1e-12 if dtype == "float64" else 1e-5
     want1 = jnp.sum(bz.basis_values(n - 1, t) * d1[:, None], axis=0)
     want2 = jnp.sum(bz.basis_values(n - 2, t) * d2[:, None], axis=0)
