@@ -241,6 +241,41 @@ def _in_path_terms(err, problems, times, velocities_given, accelerations_given):
     )  # fmt: skip
 
 
+@jax.jit
+def _segments(times, positions, velocities, accelerations, vmax, amax, jmax) -> SegmentProblem:
+    """The (K, J) segments between consecutive vias, limits broadcast per joint (compiled: one
+    programme per path shape instead of one per operation)."""
+    dtype = positions.dtype
+    shape = (times.shape[0] - 1, positions.shape[1])
+
+    def limit(x):
+        return jnp.broadcast_to(jnp.asarray(x, dtype), shape)
+
+    return SegmentProblem(
+        positions[:-1],
+        velocities[:-1],
+        accelerations[:-1],
+        positions[1:],
+        velocities[1:],
+        accelerations[1:],
+        jnp.broadcast_to(jnp.diff(times)[:, None], shape),
+        limit(vmax),
+        limit(amax),
+        limit(jmax),
+    )
+
+
+@jax.jit
+def _via_jerks(times, accelerations, jmax) -> jax.Array:
+    """(K + 1, J) via jerks of a C3 path. The spline's jerk is constant on each segment; each
+    via takes the mean of its two sides (one side at the ends), so both segments meeting there
+    start and end with the same jerk, clipped to +-jmax."""
+    side = jnp.diff(accelerations, axis=0) / jnp.diff(times)[:, None]  # (K, J)
+    via = jnp.concatenate([side[:1], 0.5 * (side[:-1] + side[1:]), side[-1:]], axis=0)
+    jlim = jnp.broadcast_to(jnp.asarray(jmax, accelerations.dtype), via.shape[1:])
+    return jnp.clip(via, -jlim[None], jlim[None])
+
+
 def plan_path(
     times: jax.Array,
     positions: jax.Array,
@@ -312,23 +347,8 @@ def plan_path(
         end_velocities=end_velocities,
     )
     num_segments, num_joints = times.shape[0] - 1, positions.shape[1]
-    shape = (num_segments, num_joints)
-
-    def limit(x):
-        return jnp.broadcast_to(jnp.asarray(x, dtype), shape)
-
-    duration = jnp.broadcast_to(jnp.diff(times)[:, None], shape)
-    problems = SegmentProblem(
-        positions[:-1],
-        velocities[:-1],
-        accelerations[:-1],
-        positions[1:],
-        velocities[1:],
-        accelerations[1:],
-        duration,
-        limit(checked.vmax),
-        limit(checked.amax),
-        limit(checked.jmax),
+    problems = _segments(
+        times, positions, velocities, accelerations, checked.vmax, checked.amax, checked.jmax
     )
     if not 0.0 <= tracking <= 1.0:
         raise ValueError(f"tracking must lie in [0, 1], got {tracking}")
@@ -340,12 +360,7 @@ def plan_path(
     if jerk_continuous:
         if tracking > 0:
             raise ValueError("jerk_continuous=True cannot be combined with tracking > 0")
-        # The spline's jerk is constant on each segment; each via takes the mean of its two
-        # sides, so both segments meeting there start and end with the same jerk.
-        side = jnp.diff(accelerations, axis=0) / jnp.diff(times)[:, None]  # (K, J)
-        via = jnp.concatenate([side[:1], 0.5 * (side[:-1] + side[1:]), side[-1:]], axis=0)
-        jlim = jnp.broadcast_to(jnp.asarray(checked.jmax, dtype), (num_joints,))
-        via = jnp.clip(via, -jlim[None], jlim[None])
+        via = _via_jerks(times, accelerations, checked.jmax)
         extra = dict(boundary_jerk=(via[:-1], via[1:]), solver=options.pop("solver", "exact"))
     if tracking < 1:
         try:

@@ -203,9 +203,14 @@ def test_gradients_match_central_differences(x64):
         plan = plan_segments(p, key=jax.random.key(0), solver="exact", check=False, tile=8)
         return plan.peak_acceleration
 
-    # One compiled programme gives the per-row values (for the differences) and the gradient.
-    grad = jax.grad(lambda *a: peak(*a).sum(), argnums=(0, 1, 2, 3))
-    both = jax.jit(lambda *a: (peak(*a), grad(*a)))
+    # One compiled programme gives the per-row values (for the differences) and the gradient
+    # of their sum: one forward solve and its pullback (jax.vjp), not a forward solve beside
+    # jax.grad's own.
+    def value_and_grad(*a):
+        value, pullback = jax.vjp(peak, *a)
+        return value, pullback(jnp.ones_like(value))
+
+    both = jax.jit(value_and_grad)
     args = (d, t, vmax, jmax)
     value, g = both(*args)
     value, g = np.asarray(value), [np.asarray(x) for x in g]
