@@ -276,7 +276,9 @@ def test_plan_suggests_durations_for_infeasible_rows(tmp_path, capsys):
     assert again.returncode == 2 and "do not go together" in again.stderr
 
 
-def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, env):
+def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, capsys):
+    # In this process (`call`): what a real process prints on bad files is
+    # test_unreadable_files_exit_2_with_one_line's.
     missing = tmp_path / "missing.csv"
     missing.write_text("p0,v0,a0,p1,v1,a1,duration,vmax,jmax\n1,2,3,4,5,6,7,8,9\n")
     nan = tmp_path / "nan.json"
@@ -291,7 +293,7 @@ def test_plan_bad_input_exits_2_naming_file_row_and_column(tmp_path, env):
     ]
     for path, message in cases:
         out = tmp_path / "plans.json"
-        result = run(env, "plan", path, "-o", out)
+        result = call(capsys, "plan", path, "-o", out)
         assert result.returncode == 2, result.stderr
         assert result.stderr.startswith(f"jaxqpso plan: error: {message}"), result.stderr
         assert "Traceback" not in result.stderr
