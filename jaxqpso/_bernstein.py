@@ -207,8 +207,8 @@ def _powers(n: int, x: jax.Array) -> jax.Array:
     j < k and 1 elsewhere, one masked product reduction for all of them.
 
     Multiplying by 1 is exact, so each power has the bits of the Python chain x * x * ...
-    (tests/test_bernstein.py), which XLA:CPU compiles into one kernel per power; here all
-    powers are one reduction over the masked factors. A product window
+    (tests/test_bernstein.py), traced as n chained multiplications; here all powers are one
+    reduction over the masked factors (how XLA:CPU fuses either was not measured). A product window
     (`lax.reduce_window`) computes the same products in one kernel too, but XLA:CPU runs it
     as scalar loops: the exact solver, which evaluates bases in every polish step, ran ~1.5x
     slower with it (float32, 4,096 segments, 2-core CPU, check runs; the committed effect is
