@@ -173,10 +173,12 @@ def test_exact_needs_a_peak_objective():
 
 def test_peak_jerk_objective_is_minimised_exactly(x64):
     """The peak-jerk optimum of a rest-to-rest move is not above the peak jerk of the
-    peak-acceleration optimum, and each objective's own peak is the smaller one."""
+    peak-acceleration optimum, and each objective's own peak is the smaller one. The peak-jerk
+    plan is the default pipeline's (the swarm and the exact solver, float64, a tile of 8), the
+    programme tests/test_segment.py plans its peak-jerk problems with."""
     p = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 5.0, 10.0, 100.0)
     by_a = plan_segments(p, key=jax.random.key(0), solver="exact")
-    by_j = plan_segments(p, key=jax.random.key(0), solver="exact", objective="peak_jerk")
+    by_j = plan_segments(p, key=jax.random.key(0), objective="peak_jerk")
     assert bool(by_a.feasible) and bool(by_j.feasible)
     assert float(by_j.peak_jerk) <= float(by_a.peak_jerk) * (1 + 1e-6)
     assert float(by_a.peak_acceleration) <= float(by_j.peak_acceleration) * (1 + 1e-6)
