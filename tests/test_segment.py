@@ -165,9 +165,11 @@ def test_batch_shapes_jit_and_no_retrace():
     prob = SegmentProblem(
         0.0, 0.0, 0.0, jnp.arange(1.0, 7.0).reshape(2, 3), 0.0, 0.0, 2.0, 10.0, 10.0, 100.0
     )
-    kw = dict(num_iters=10, solver="swarm", tile=8)  # exact-solver transforms: test_core.py
+    # The small swarm of tests/test_sharding.py and tests/test_cli_more.py: one programme for
+    # the three. (Exact-solver transforms: test_core.py.)
+    kw = dict(num_iters=4, num_particles=8, solver="swarm", tile=8)
     plan = plan_segments(prob, key=jax.random.key(0), **kw)
-    assert plan.coeffs.shape == (2, 3, 11) and plan.history.shape == (2, 3, 10)
+    assert plan.coeffs.shape == (2, 3, 11) and plan.history.shape == (2, 3, 4)
 
     @jax.jit
     @chex.assert_max_traces(n=1)
