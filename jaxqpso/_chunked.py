@@ -157,7 +157,7 @@ def plan_segments_chunked(
     >>> from jaxqpso import SegmentProblem, plan_segments, plan_segments_chunked
     >>> prob = SegmentProblem(0.0, 0.0, 0.0, np.linspace(0.5, 1.0, 6), 0.0, 0.0, 1.0,
     ...                       10.0, 10.0, 100.0)
-    >>> kw = dict(key=jax.random.key(0), num_iters=5, tile=8, solver="swarm")
+    >>> kw = dict(key=jax.random.key(0), num_iters=4, num_particles=8, tile=8, solver="swarm")
     >>> chunks = plan_segments_chunked(prob, chunk_size=4, **kw)
     >>> bool(np.array_equal(chunks.coeffs, plan_segments(prob, **kw).coeffs))
     True
