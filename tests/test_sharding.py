@@ -20,6 +20,10 @@ import numpy as np
 
 from jaxqpso import SegmentProblem, minimum_duration, plan_segments, reference
 
+# The problems (reference.random_problems(seed, count)) and the swarm both processes plan.
+PROBLEMS = (4, 32)
+SWARM = dict(num_iters=4, num_particles=8, tile=8, solver="swarm")
+
 SCRIPT = textwrap.dedent(
     """
     import sys
@@ -28,9 +32,9 @@ SCRIPT = textwrap.dedent(
     from jaxqpso import SegmentProblem, plan_segments, reference
 
     assert len(jax.devices()) == 2, jax.devices()
-    ps = reference.random_problems(4, 32)
+    ps = reference.random_problems(*__PROBLEMS__)
     prob = SegmentProblem(*(jnp.asarray(ps[f], jnp.float32) for f in reference.FIELDS))
-    kw = dict(key=jax.random.key(2), num_iters=4, num_particles=8, tile=8, solver="swarm")
+    kw = dict(key=jax.random.key(2), **__SWARM__)
     mesh = Mesh(np.array(jax.devices()), ("batch",))
     sharding = NamedSharding(mesh, P("batch"))
     placed = SegmentProblem(*(jax.device_put(f, sharding) for f in prob))
@@ -66,7 +70,7 @@ SCRIPT = textwrap.dedent(
     np.savez(sys.argv[1], **out)
     print("OK")
     """
-)
+).replace("__PROBLEMS__", repr(PROBLEMS)).replace("__SWARM__", repr(SWARM))
 
 
 def test_sharded_plans_equal_single_device_and_keep_sharding(tmp_path):
@@ -83,9 +87,9 @@ def test_sharded_plans_equal_single_device_and_keep_sharding(tmp_path):
     sharded = np.load(result)
     # The same problems on one device, in this process: the same plans and shortest durations,
     # bit for bit.
-    ps = reference.random_problems(4, 32)
+    ps = reference.random_problems(*PROBLEMS)
     prob = SegmentProblem(*(jnp.asarray(ps[f], jnp.float32) for f in reference.FIELDS))
-    kw = dict(key=jax.random.key(2), num_iters=4, num_particles=8, tile=8, solver="swarm")
+    kw = dict(key=jax.random.key(2), **SWARM)
     single = plan_segments(prob, **kw)
     for name, value in single._asdict().items():
         np.testing.assert_array_equal(sharded[f"plan_{name}"], np.asarray(value), err_msg=name)
