@@ -3,7 +3,9 @@
 Why one long file: every host-side check lives here, so that the wording and order of the
 error messages stay the same for the API and the CLI.
 
-Every check here works on concrete values with NumPy (no `jax.jit`, no device work). The errors
+Every check here works on concrete values with NumPy (no `jax.jit`, no device work), except
+`screen_on_device`, a pre-check for fields that are already JAX arrays: it decides on the device
+that a problem certainly passes, and leaves every other case to the NumPy checks. The errors
 name the field and, for batches, the first offending index, so that a user with a million rows
 can find the one that is wrong.
 
@@ -21,6 +23,7 @@ returned dtype, that is on the numbers the planner will see.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -223,6 +226,48 @@ def check_segment_problem(
                 f"|{name}| = {_fmt(abs(x64[index]))} exceeds {limit} = {_fmt(lim64[index])}",
             )
     return SegmentProblem(*(np.broadcast_to(values[name], shape) for name in FIELDS))
+
+
+@functools.partial(jax.jit, static_argnames=("dtype", "shape"))
+def _screen(problem: SegmentProblem, *, dtype, shape):
+    """The fields cast to `dtype` and broadcast to `shape`, and whether every value certainly
+    passes `check_segment_problem`: finite, positive limits, boundary states within their
+    limits without the tolerance (a stricter test than the NumPy one, never a looser one)."""
+    f = {name: jnp.broadcast_to(jnp.asarray(x, dtype), shape)
+         for name, x in zip(FIELDS, problem, strict=True)}  # fmt: skip
+    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in f.values()]))
+    for name in _LIMITS:
+        ok &= jnp.all(f[name] > 0)
+    for name, limit in _BOUNDARY:
+        ok &= jnp.all(jnp.abs(f[name]) <= f[limit])
+    return SegmentProblem(*f.values()), ok
+
+
+def screen_on_device(problem: SegmentProblem) -> SegmentProblem | None:
+    """`check_segment_problem`'s result for a problem whose fields are all JAX arrays and
+    whose values certainly pass, decided on the device; None where the NumPy checks must
+    decide (another kind of field, or a value that may fail: NaN or inf, a limit <= 0, a
+    boundary state above its limit, even within the tolerance).
+
+    For device arrays the NumPy checks cost one transfer to the host per field and the
+    planner one transfer back, most of a one-segment call's overhead; this costs one compiled
+    call and one flag. The returned fields are JAX arrays with the values, dtype and shape the
+    NumPy checks would return (tests/test_validate.py), so the planner sees the same input
+    either way. Static errors (dtype, shapes) are raised here as there.
+    """
+    if not isinstance(problem, SegmentProblem) or not all(
+        isinstance(x, jax.Array) and not is_tracer(x) for x in problem
+    ):
+        return None
+    dtypes = [
+        _static_dtype(name, x, "SegmentProblem") for name, x in zip(FIELDS, problem, strict=True)
+    ]
+    shape = _broadcast_or_raise(FIELDS, [tuple(x.shape) for x in problem], "SegmentProblem")
+    if 0 in shape:
+        return None
+    dtype = _common_float_dtype(list(problem), dtypes)
+    out, ok = _screen(problem, dtype=np.dtype(dtype), shape=shape)
+    return out if bool(ok) else None
 
 
 def _broadcast_or_raise(

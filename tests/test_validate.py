@@ -12,6 +12,7 @@ from jaxqpso._validate import (
     check_key,
     check_path,
     check_segment_problem,
+    screen_on_device,
 )
 
 # Table 1 of the paper (see PAPER-NOTES.md for the split of the row), duration 6.
@@ -168,6 +169,42 @@ def test_extreme_but_valid_scales_are_accepted():
         problem = SegmentProblem(*(np.asarray(v * scale) for v in TABLE1.values()))
         out = check_segment_problem(problem)
         np.testing.assert_allclose(out.vmax, 800.0 * scale, rtol=1e-6)
+
+
+def test_device_screen_agrees_with_the_numpy_checks():
+    """screen_on_device, which plan_segments runs first when every field is a JAX array,
+    returns check_segment_problem's values, dtype and shape where every value passes. Where a
+    value fails, or passes only by the tolerance, it returns None and the NumPy checks decide:
+    plan_segments raises the same error for JAX and NumPy fields."""
+    from jaxqpso import plan_segments
+
+    fields = {k: jnp.full(5, v, jnp.float32) for k, v in TABLE1.items()}
+    fields["p0"] = jnp.float32(100.0)  # a scalar, broadcast to the batch
+    fields["jmax"] = jnp.full(5, 200, jnp.int32)  # integers are converted
+    problem = SegmentProblem(**fields)
+    screened = screen_on_device(problem)
+    checked = check_segment_problem(problem)
+    for name, a, b in zip(FIELDS, screened, checked, strict=True):
+        assert isinstance(a, jax.Array), name
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), name
+        np.testing.assert_array_equal(np.asarray(a), b, name)
+    assert screen_on_device(problem._replace(p0=100.0)) is None  # not all JAX arrays
+    cases = [("v0", np.nan), ("p1", np.inf), ("duration", -6.0), ("amax", 0.0),
+             ("a1", 401.0), ("v1", -801.0)]  # fmt: skip
+    for field, value in cases:
+        bad = with_value(field, 3, value)
+        on_device = SegmentProblem(*(jnp.asarray(x, jnp.float32) for x in bad))
+        assert screen_on_device(on_device) is None, field
+        with pytest.raises(InvalidInputError) as from_numpy:
+            plan_segments(SegmentProblem(*(np.float32(x) for x in bad)), key=jax.random.key(0))
+        with pytest.raises(InvalidInputError) as from_jax:
+            plan_segments(on_device, key=jax.random.key(0))
+        assert str(from_jax.value) == str(from_numpy.value), field
+    # Above the limit by less than the tolerance: valid, but only the NumPy checks accept it.
+    near = with_value("v0", 0, 800.0 * (1 + 0.5 * BOUNDARY_RTOL))
+    near = SegmentProblem(*(jnp.asarray(x, jnp.float32) for x in near))
+    assert screen_on_device(near) is None
+    check_segment_problem(near)
 
 
 def test_inside_jit_values_are_not_checked_and_problem_is_unchanged():
