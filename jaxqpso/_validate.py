@@ -246,8 +246,8 @@ def _screen(problem: SegmentProblem, *, dtype, shape):
 def screen_on_device(problem: SegmentProblem) -> SegmentProblem | None:
     """`check_segment_problem`'s result for a problem whose fields are all JAX arrays and
     whose values certainly pass, decided on the device; None where the NumPy checks must
-    decide (another kind of field, or a value that may fail: NaN or inf, a limit <= 0, a
-    boundary state above its limit, even within the tolerance).
+    decide (another kind of field, fields on more than one device, or a value that may fail:
+    NaN or inf, a limit <= 0, a boundary state above its limit, even within the tolerance).
 
     For device arrays the NumPy checks cost one transfer to the host per field and the
     planner one transfer back, most of a one-segment call's overhead; this costs one compiled
@@ -258,6 +258,10 @@ def screen_on_device(problem: SegmentProblem) -> SegmentProblem | None:
     if not isinstance(problem, SegmentProblem) or not all(
         isinstance(x, jax.Array) and not is_tracer(x) for x in problem
     ):
+        return None
+    # One device for all fields: sharded fields, or fields on different devices, are left to
+    # the NumPy checks (a compiled call would refuse fields committed to different devices).
+    if len({d for x in problem for d in x.devices()}) != 1:
         return None
     dtypes = [
         _static_dtype(name, x, "SegmentProblem") for name, x in zip(FIELDS, problem, strict=True)
