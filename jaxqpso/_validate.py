@@ -1,4 +1,4 @@
-"""Input validation on the host: bad input becomes a clear error before anything is compiled.
+"""Input validation: bad input becomes a clear error before any planner is compiled.
 
 Why one long file: every host-side check lives here, so that the wording and order of the
 error messages stay the same for the API and the CLI.
