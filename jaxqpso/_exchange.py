@@ -446,7 +446,13 @@ def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) 
 
     def body(carry):
         st, upd, it = carry
-        st = _apply(st, upd)
+        applied = _apply(st, upd)
+        # The first trip has no pending change and prices at the state's own x: after
+        # `refine` that x meets the basis rows, where binv @ hb carries the product-form
+        # inverse's drift. Priced at the drifted x, a float32 exchange could find a basis row
+        # "violated", skip it as already in the basis and stop with a real violation elsewhere
+        # (2.3 % over vmax, tuning set problem 975, bench/core_quality.py).
+        st = applied._replace(x=jnp.where(it == 0, st.x, applied.x))
         st, upd = _plan(st, price(st), tol)
         return st, upd, it + 1
 
@@ -819,6 +825,11 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         # Each segment keeps the state of its round of least continuous violation: in float32
         # a pivot on a nearly singular basis can undo what the rounds before it found.
         v = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
+        # A segment still violated at the refined x is not done, however its last pricing
+        # ended: priced at binv @ hb, a drifted basis row can look violated and be skipped as
+        # already in the basis (see `_pivot_loop`); the next round prices at the refined x.
+        still = v > tol * jnp.maximum(1.0, jnp.abs(st.x[lay.d]))
+        st = st._replace(done=st.done & ~still)
         better = v <= best_v
         best = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), st, best)
         return st, r + 1, best, jnp.where(better, v, best_v)

@@ -150,6 +150,30 @@ def test_a_maximum_between_grid_points_is_found(x64):
     np.testing.assert_allclose(float(plan.peak_acceleration[0]), row["a0"], rtol=1e-6)
 
 
+def test_float32_exchange_does_not_stall_on_a_drifted_basis_row():
+    """Problem 975 of the seed-7 tuning set (bench/core_quality.py), float32, exact mode. The
+    dense LP solves it with a 0.5 % margin. Each exchange round used to price its first row at
+    x = binv @ hb, dropping the refinement of the round before: a basis row (jerk at t = T)
+    looked violated there, was skipped as already in the basis, and the exchange stopped with
+    the velocity 2.3 % over vmax (feasible=False). Priced at the refined x, the plan is
+    certified, its dense check (20,001 points) holds every limit to float32 rounding, and its
+    certified peak is not below the dense LP's optimum."""
+    row = dict(p0=15.21376913360064, v0=-2.4341416114536054, a0=-2.245882141244322,
+               p1=-61.86757300419254, v1=12.746881489617248, a1=-6.591924860662314,
+               duration=23.42522701649421, vmax=16.238168428179215, amax=13.98985304966832,
+               jmax=12.580755716046534)  # fmt: skip
+    margin = {k: row[k] * (0.995 if k in ("vmax", "amax", "jmax") else 1.0) for k in row}
+    assert reference.sampled_lp(margin, 10, 1001).status == "optimal"
+    plan = plan_segments(_problem({k: np.array([v]) for k, v in row.items()}, jnp.float32),
+                         key=jax.random.key(0), solver="exact", tile=8)  # fmt: skip
+    assert bool(plan.feasible[0])
+    seen = {k: np.array([float(np.float32(v))]) for k, v in row.items()}
+    chk = reference.dense_check(seen, np.asarray(plan.coeffs, np.float64), 20001)
+    assert chk.max_violation[0] <= 1e-5
+    lp = reference.sampled_lp({k: v[0] for k, v in seen.items()}, 10, 1001)
+    assert float(plan.peak_acceleration[0]) >= lp.peak_acceleration * (1 - 1e-5)
+
+
 def test_exact_plan_meets_boundary_conditions_and_reports_violation(x64):
     ps = reference.random_problems(3, 16)
     plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
