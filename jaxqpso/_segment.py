@@ -788,10 +788,9 @@ def plan_segments(
         # A global batch over several processes: each process checks its own rows.
         _chunked.check_local_shards(SegmentProblem(*problems))
     elif check:
-        from jaxqpso._validate import check_segment_problem, screen_on_device
+        from jaxqpso._validate import check_segment_problem
 
-        screened = screen_on_device(problems)
-        problems = check_segment_problem(problems) if screened is None else screened
+        problems = check_segment_problem(problems)
     problems = SegmentProblem(*problems)
     batch = problems.batch_shape
     if tile is None:

@@ -4,8 +4,8 @@ Why one long file: every host-side check lives here, so that the wording and ord
 error messages stay the same for the API and the CLI.
 
 Every check here works on concrete values with NumPy (no `jax.jit`, no device work), except
-`screen_on_device`, a pre-check for fields that are already JAX arrays: it decides on the device
-that a problem certainly passes, and leaves every other case to the NumPy checks. The errors
+`_screen_on_device`, a pre-check for fields that are already JAX arrays: it decides on the
+device that a problem certainly passes, and leaves every other case to the NumPy checks. The errors
 name the field and, for batches, the first offending index, so that a user with a million rows
 can find the one that is wrong.
 
@@ -162,6 +162,13 @@ def check_segment_problem(
     If any field is a JAX tracer (called inside `jax.jit` or `jax.vmap`), only the dtype,
     shape and empty-batch checks run and `problem` is returned unchanged.
 
+    If every field is a JAX array on one device, the values are first screened there
+    (`_screen_on_device`): one small compiled call and one flag read back, instead of a transfer
+    to the host per field (and one back for the planner). Where the screen clears every value
+    the result stays on that device; anything it cannot clear (a failing value, a boundary
+    state above its limit even within `rtol`) goes through the NumPy checks below, so the
+    errors and the accepted values do not depend on where the fields live.
+
     Args:
       problem: a `SegmentProblem`; fields are scalars or arrays that broadcast to (*batch,).
       dtype: floating dtype of the result; by default JAX's promotion of the fields' dtypes
@@ -170,7 +177,8 @@ def check_segment_problem(
       rtol: relative tolerance of the boundary-state checks (default `BOUNDARY_RTOL`).
 
     Returns:
-      The problem with every field a NumPy array of shape (*batch,) and one floating dtype.
+      The problem with every field of shape (*batch,) and one floating dtype: NumPy arrays, or
+      JAX arrays on their device where the screen cleared them (the same values).
 
     Raises:
       InvalidInputError: with `field`, `index` and a message naming both, for example
@@ -204,6 +212,9 @@ def check_segment_problem(
     dtype = np.dtype(dtype)
     if not jnp.issubdtype(dtype, jnp.floating):
         raise ValueError(f"dtype must be a floating dtype, got {dtype}")
+    screened = _screen_on_device(problem, dtype, shape)
+    if screened is not None:
+        return screened
     values = {
         name: _to_host(name, x, dtype, "SegmentProblem")
         for name, x in zip(FIELDS, problem, strict=True)
@@ -243,34 +254,18 @@ def _screen(problem: SegmentProblem, *, dtype, shape):
     return SegmentProblem(*f.values()), ok
 
 
-def screen_on_device(problem: SegmentProblem) -> SegmentProblem | None:
-    """`check_segment_problem`'s result for a problem whose fields are all JAX arrays and
-    whose values certainly pass, decided on the device; None where the NumPy checks must
-    decide (another kind of field, fields on more than one device, or a value that may fail:
-    NaN or inf, a limit <= 0, a boundary state above its limit, even within the tolerance).
-
-    For device arrays the NumPy checks cost one transfer to the host per field and the
-    planner one transfer back, most of a one-segment call's overhead; this costs one compiled
-    call and one flag. The returned fields are JAX arrays with the values, dtype and shape the
-    NumPy checks would return (tests/test_validate.py), so the planner sees the same input
-    either way. Static errors (dtype, shapes) are raised here as there.
-    """
-    if not isinstance(problem, SegmentProblem) or not all(
-        isinstance(x, jax.Array) and not is_tracer(x) for x in problem
-    ):
+def _screen_on_device(
+    problem: SegmentProblem, dtype: np.dtype, shape: tuple
+) -> SegmentProblem | None:
+    """The fields as JAX arrays of `dtype` and `shape` where every field is a JAX array on one
+    device and every value certainly passes (`_screen`); None where the NumPy checks must
+    decide: another kind of field, fields on more than one device (sharded, or committed to
+    different devices, which a compiled call would refuse), or a value that may fail."""
+    if not all(isinstance(x, jax.Array) for x in problem):
         return None
-    # One device for all fields: sharded fields, or fields on different devices, are left to
-    # the NumPy checks (a compiled call would refuse fields committed to different devices).
     if len({d for x in problem for d in x.devices()}) != 1:
         return None
-    dtypes = [
-        _static_dtype(name, x, "SegmentProblem") for name, x in zip(FIELDS, problem, strict=True)
-    ]
-    shape = _broadcast_or_raise(FIELDS, [tuple(x.shape) for x in problem], "SegmentProblem")
-    if 0 in shape:
-        return None
-    dtype = _common_float_dtype(list(problem), dtypes)
-    out, ok = _screen(problem, dtype=np.dtype(dtype), shape=shape)
+    out, ok = _screen(problem, dtype=dtype, shape=shape)
     return out if bool(ok) else None
 
 

@@ -64,15 +64,18 @@ SCRIPT = textwrap.dedent(
         raise AssertionError("a row beyond vmax was not refused")
     except InvalidInputError as err:
         assert str(err).startswith("SegmentProblem.v0[21]: |v0|"), err
-    # Fields committed to different devices are left by the device screen to the NumPy
-    # checks (a compiled call would refuse them); fields on one device are screened there.
-    from jaxqpso._validate import check_segment_problem, screen_on_device
+    # Sharded fields, and fields committed to different devices, are left by the device
+    # screen to the NumPy checks (a compiled call would refuse the second); fields on one
+    # device are screened there and stay there.
+    from jaxqpso._validate import check_segment_problem
     d0, d1 = jax.devices()
     mixed = prob._replace(p0=jax.device_put(prob.p0, d0), p1=jax.device_put(prob.p1, d1))
-    assert screen_on_device(placed) is None and screen_on_device(mixed) is None
-    np.testing.assert_array_equal(check_segment_problem(mixed).p1, np.asarray(prob.p1))
-    on_d1 = screen_on_device(SegmentProblem(*(jax.device_put(f, d1) for f in prob)))
-    assert on_d1 is not None and on_d1.p1.devices() == {d1}
+    assert isinstance(check_segment_problem(placed).p1, np.ndarray)
+    checked = check_segment_problem(mixed)
+    assert isinstance(checked.p1, np.ndarray)
+    np.testing.assert_array_equal(checked.p1, np.asarray(prob.p1))
+    on_d1 = check_segment_problem(SegmentProblem(*(jax.device_put(f, d1) for f in prob)))
+    assert isinstance(on_d1.p1, jax.Array) and on_d1.p1.devices() == {d1}
     out = {f"plan_{k}": np.asarray(v) for k, v in sharded._asdict().items()}
     out["md_duration"] = np.asarray(md_sharded.duration)
     out["md_coeffs"] = np.asarray(md_sharded.plan.coeffs)

@@ -12,7 +12,6 @@ from jaxqpso._validate import (
     check_key,
     check_path,
     check_segment_problem,
-    screen_on_device,
 )
 
 # Table 1 of the paper (see PAPER-NOTES.md for the split of the row), duration 6.
@@ -172,29 +171,30 @@ def test_extreme_but_valid_scales_are_accepted():
 
 
 def test_device_screen_agrees_with_the_numpy_checks():
-    """screen_on_device, which plan_segments runs first when every field is a JAX array,
-    returns check_segment_problem's values, dtype and shape where every value passes. Where a
-    value fails, or passes only by the tolerance, it returns None and the NumPy checks decide:
-    plan_segments raises the same error for JAX and NumPy fields."""
+    """When every field is a JAX array, check_segment_problem screens the values on the device
+    first; where the screen clears them the result stays there (JAX arrays) with the values,
+    dtype and shape the NumPy checks give for the same fields on the host. Where a value
+    fails, or passes only by the tolerance, the NumPy checks decide: the same errors for JAX
+    and NumPy fields (through plan_segments), and NumPy arrays for the tolerance case."""
     from jaxqpso import plan_segments
 
     fields = {k: jnp.full(5, v, jnp.float32) for k, v in TABLE1.items()}
     fields["p0"] = jnp.float32(100.0)  # a scalar, broadcast to the batch
     fields["jmax"] = jnp.full(5, 200, jnp.int32)  # integers are converted
     problem = SegmentProblem(**fields)
-    screened = screen_on_device(problem)
-    checked = check_segment_problem(problem)
-    for name, a, b in zip(FIELDS, screened, checked, strict=True):
-        assert isinstance(a, jax.Array), name
+    screened = check_segment_problem(problem)
+    on_host = check_segment_problem(SegmentProblem(*(np.asarray(x) for x in problem)))
+    for name, a, b in zip(FIELDS, screened, on_host, strict=True):
+        assert isinstance(a, jax.Array) and isinstance(b, np.ndarray), name
         assert (a.dtype, a.shape) == (b.dtype, b.shape), name
         np.testing.assert_array_equal(np.asarray(a), b, name)
-    assert screen_on_device(problem._replace(p0=100.0)) is None  # not all JAX arrays
+    # Not all JAX arrays: the NumPy checks.
+    assert isinstance(check_segment_problem(problem._replace(p0=100.0)).v0, np.ndarray)
     cases = [("v0", np.nan), ("p1", np.inf), ("duration", -6.0), ("amax", 0.0),
              ("a1", 401.0), ("v1", -801.0)]  # fmt: skip
     for field, value in cases:
         bad = with_value(field, 3, value)
         on_device = SegmentProblem(*(jnp.asarray(x, jnp.float32) for x in bad))
-        assert screen_on_device(on_device) is None, field
         with pytest.raises(InvalidInputError) as from_numpy:
             plan_segments(SegmentProblem(*(np.float32(x) for x in bad)), key=jax.random.key(0))
         with pytest.raises(InvalidInputError) as from_jax:
@@ -203,8 +203,7 @@ def test_device_screen_agrees_with_the_numpy_checks():
     # Above the limit by less than the tolerance: valid, but only the NumPy checks accept it.
     near = with_value("v0", 0, 800.0 * (1 + 0.5 * BOUNDARY_RTOL))
     near = SegmentProblem(*(jnp.asarray(x, jnp.float32) for x in near))
-    assert screen_on_device(near) is None
-    check_segment_problem(near)
+    assert isinstance(check_segment_problem(near).v0, np.ndarray)
 
 
 def test_inside_jit_values_are_not_checked_and_problem_is_unchanged():
