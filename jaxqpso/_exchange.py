@@ -18,8 +18,8 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    grid row is violated. The stage is a `while_loop` over the tile that stops when every
    segment is finished (a finished segment's state no longer changes, so a result does not
    depend on the other segments of its tile).
-2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8 that stop
-   once every segment of the tile is done, whose entering row is found in continuous time:
+2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8, whose
+   entering row is found in continuous time:
    the candidates are the maxima of each family near each basis row, near each family's
    worst grid point and near the grid point whose neighbourhood holds its most violated
    maximum by a quadratic model (`_grid_estimate`: a maximum between grid points that is
@@ -31,6 +31,17 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    Each segment keeps the state of its round of least continuous violation: in float32 a
    pivot on a nearly singular basis (two rows at nearly the same time) can undo what the
    rounds before it found (README, "Throughput, compilation and memory").
+3. **Chunks.** The rounds run on chunks of `width` = B / 8 segments (at least 8): first the
+   first `first_pivots` pivots of every chunk, each followed by the Newton finish; a segment
+   whose plan then meets every row (to 10 x the tolerance) with nonnegative multipliers, or
+   within 100 x the tolerance of the exchange's objective (that of a relaxation), is optimal
+   and stops (`_finish`). The others (about 9 % in float32, 13 % in float64, tuning set) are
+   gathered, `width` at a time, for the later rounds and a second finish. A round runs while
+   some segment of its chunk found a violated candidate, so without the chunks a tile's
+   rounds ran until its slowest segment was done: 48 pivots for nearly every tile. The first
+   rounds and the later ones are one traced body (`solve`), so the programme compiles one
+   exchange. A segment's plan depends only on its own data; the rounds a chunk runs depend
+   on its other segments, which moves a plan at rounding level only (README, batch sizes).
 
 The solver does not certify anything: `_certificate` proves the final plan's limits on hulls,
 and the caller shrinks the limits by a small margin beforehand so that what remains of the
@@ -63,8 +74,11 @@ class ExchangeSettings(NamedTuple):
       grid: Chebyshev points per family in the grid stage.
       fine_grid: if > 0, a second grid stage on this many points before the exchange.
       max_pivots: cap on each grid stage's pivots.
-      exchange_pivots: cap on the pivots of the continuous exchange, in rounds of 8; the
-        exchange stops after the first round in which every segment of the tile is done.
+      exchange_pivots: cap on the pivots of the continuous exchange, in rounds of 8; a chunk's
+        rounds stop after the first in which every segment of the chunk is done.
+      first_pivots: pivots of the first rounds, after which the segments that are optimal stop
+        and the others continue in chunks (module docstring; first_pivots >= exchange_pivots:
+        no later rounds).
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
@@ -78,6 +92,7 @@ class ExchangeSettings(NamedTuple):
     fine_grid: int = 0
     max_pivots: int = 128
     exchange_pivots: int = 48
+    first_pivots: int = 16
     newton_steps: int = 3
     polish_steps: int = 3
     penalty: float = 1e4
@@ -219,6 +234,8 @@ class Solution(NamedTuple):
       basis_fam, basis_tau, basis_sgn: (k, B) the final basis rows.
       points: the active points of the local reduction at x (`_merge`), from which
         `_exact` differentiates the solution.
+      early: (B,) bool, optimal after the first exchange rounds (`first_pivots`); the others
+        ran the later rounds too.
     """
 
     x: jax.Array
@@ -228,6 +245,7 @@ class Solution(NamedTuple):
     basis_tau: jax.Array
     basis_sgn: jax.Array
     points: _Points
+    early: jax.Array
 
 
 class _State(NamedTuple):
@@ -776,6 +794,7 @@ def newton_finish(lay: Layout, prob: Problem, offsets, st: _State, settings, pts
     if pts is None:
         pts = active_points(lay, prob, st, settings)
     cost = cost_vector(prob, d, settings.penalty)
+
     x, pts = jax.lax.fori_loop(
         0, settings.newton_steps,
         lambda _, c: _newton_step(lay, prob, c[0], c[1], cost), (st.x, pts),
@@ -790,6 +809,77 @@ def newton_finish(lay: Layout, prob: Problem, offsets, st: _State, settings, pts
 
 
 # --------------------------------------------------------------------------- driver
+
+
+def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float, live=None):
+    """Exchange rounds of 8 pivots (`solve`) from round `carry[1]` up to round `upto`, while
+    some segment of the batch found a violated candidate in the last round (`live`: (B,)
+    bool, the segments that take part; default all)."""
+    per = 8
+
+    def price(st):
+        return _continuous_row(lay, prob, offsets, st, settings.polish_steps)
+
+    def exchange_round(carry):
+        st, r, best, best_v = carry
+        st = st._replace(done=jnp.zeros_like(st.done) if live is None else ~live)
+        st = refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1)
+        # Each segment keeps the state of its round of least continuous violation: in float32
+        # a pivot on a nearly singular basis can undo what the rounds before it found.
+        v = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
+        # A segment still violated at the refined x is not done, however its last pricing
+        # ended: priced at binv @ hb, a drifted basis row can look violated and be skipped as
+        # already in the basis (see `_pivot_loop`); the next round prices at the refined x.
+        still = v > tol * jnp.maximum(1.0, jnp.abs(st.x[lay.d]))
+        st = st._replace(done=st.done & ~still)
+        better = v <= best_v
+        best = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), st, best)
+        return st, r + 1, best, jnp.where(better, v, best_v)
+
+    def more(carry):
+        # Another round while some segment found a violated candidate in the last.
+        st, r, _, _ = carry
+        return (r == 0) | (jnp.any(~st.done) & (r < upto))
+
+    return jax.lax.while_loop(more, exchange_round, carry)
+
+
+def _finish(lay, prob, offsets, best: _State, settings) -> tuple:
+    """The solution from an exchange's best state: refined, Newton-finished where that is no
+    worse (`newton_finish`). Returns (x, violation, points, basis rows, resolved): `resolved`
+    marks the segments whose x meets every row to within 10 x the tolerance at an objective no more
+    than 100 x the tolerance (relative) above the exchange's: the exchange's objective is that
+    of a relaxation (an LP on fewer rows), so such an x is optimal to within that much, and
+    further exchange rounds could not improve it (`solve`)."""
+    tol = _tolerance(best.x.dtype)
+    st = refine(lay, prob, best)
+    viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
+    pts = active_points(lay, prob, st, settings)
+    cost = cost_vector(prob, lay.d, settings.penalty)
+    obj = kn.lead_sum(cost * st.x)
+    x, obj_x = st.x, obj
+    if settings.newton_steps:
+        x_n, viol_n, obj_n, pts_n = newton_finish(lay, prob, offsets, st, settings, pts)
+        # Newton's point replaces the exchange's where it is no more violated and no worse.
+        no_worse = obj_n <= obj + 1e3 * tol * (1 + jnp.abs(obj))
+        take = (viol_n <= jnp.maximum(viol, 10 * tol)) & no_worse
+        take = take | (viol_n < 0.25 * viol)
+        x = jnp.where(take, x_n, x)
+        obj_x = jnp.where(take, obj_n, obj)
+        viol = jnp.where(take, viol_n, viol)
+        pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), pts_n, pts)
+    met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
+    # Optimal: x meets every row and either its points' multipliers are nonnegative (the KKT
+    # conditions of the semi-infinite LP at Newton's point; the exchange's own multipliers
+    # always are) or its objective is within 100 x the tolerance of the exchange's.
+    signs = jnp.min(jnp.where(pts.kind != 0, pts.y, 0.0), axis=0) >= -10 * tol
+    resolved = met & (signs | (obj_x <= obj + 1e2 * tol * (1 + jnp.abs(obj))))
+    return x, viol, pts, (st.fam, st.tau, st.sgn), resolved
+
+
+def _columns(tree, idx):
+    """The batch columns `idx` (last axis) of every array of `tree`."""
+    return jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=-1), tree)
 
 
 def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
@@ -811,50 +901,54 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
             lambda st: _grid_row(fine, prob, fine_offsets, st.x), settings.max_pivots, tol, True,
         )
 
-    def price(st):
-        return _continuous_row(lay, prob, offsets, st, settings.polish_steps)
-
     st = refine(lay, prob, st)
-    rounds = max(1, settings.exchange_pivots // 8)
-    per = -(-settings.exchange_pivots // rounds)
+    rounds = max(1, -(-settings.exchange_pivots // 8))
+    first = min(rounds, max(1, -(-settings.first_pivots // 8)))
+    batch = st.done.shape[0]
+    width = min(batch, max(8, batch // 8))
+    lane = jnp.arange(width, dtype=jnp.int32)
+    jobs = -(-batch // width)  # chunks of the first rounds; those of the later rounds follow
+    dtype = st.x.dtype
+    inf = jnp.full((batch,), jnp.inf, dtype)
+    tree = (st, st, inf)  # each segment's exchange state, best state and least violation
+    zero = jnp.zeros((batch,), bool)
+    out = jax.eval_shape(lambda t: _finish(lay, prob, offsets, t[1], settings), tree)
+    out = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
 
-    def exchange_round(carry):
-        st, r, best, best_v = carry
-        st = st._replace(done=jnp.zeros_like(st.done))
-        st = refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1)
-        # Each segment keeps the state of its round of least continuous violation: in float32
-        # a pivot on a nearly singular basis can undo what the rounds before it found.
-        v = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
-        # A segment still violated at the refined x is not done, however its last pricing
-        # ended: priced at binv @ hb, a drifted basis row can look violated and be skipped as
-        # already in the basis (see `_pivot_loop`); the next round prices at the refined x.
-        still = v > tol * jnp.maximum(1.0, jnp.abs(st.x[lay.d]))
-        st = st._replace(done=st.done & ~still)
-        better = v <= best_v
-        best = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), st, best)
-        return st, r + 1, best, jnp.where(better, v, best_v)
+    def job(c):
+        # One chunk of `width` segments: the first rounds of segments j * width.. (j < jobs),
+        # or the later rounds of the first `width` segments the first rounds left unresolved,
+        # then `_finish`. One traced body for both keeps the programme (and its compilation)
+        # the size of a single exchange; without the chunks a tile's rounds ran until its
+        # slowest segment was done, though most are optimal after the first (README).
+        j, tree, out, pending, late = c
+        early = j < jobs
+        (later,) = jnp.nonzero(pending, size=width, fill_value=batch)
+        idx = jnp.where(early, j * width + lane, later)
+        valid = idx < batch
+        cols = jnp.minimum(idx, batch - 1)
+        sub_prob, sub_offsets, (sub_st, sub_best, sub_v) = _columns((prob, offsets, tree), cols)
+        sub_st = sub_st._replace(done=sub_st.done | ~valid)
+        r0 = jnp.where(early, 0, first).astype(jnp.int32)
+        sub = _exchange_rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v),
+                               settings, jnp.where(early, first, rounds), tol, valid)
+        res = _finish(lay, sub_prob, sub_offsets, sub[2], settings)
+        put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
 
-    def more(carry):
-        # Another round while some segment of the tile found a violated candidate in the last.
-        st, r, _, _ = carry
-        return (r == 0) | (jnp.any(~st.done) & (r < rounds))
+        def scatter(a, b):
+            return a.at[..., put].set(b, mode="drop")
 
-    inf = jnp.full(st.done.shape, jnp.inf, st.x.dtype)
-    _, _, st, _ = jax.lax.while_loop(more, exchange_round, (st, jnp.int32(0), st, inf))
-    st = refine(lay, prob, st)
-    viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
-    pts0 = active_points(lay, prob, st, settings)
-    pts = pts0
-    if settings.newton_steps:
-        x_n, viol_n, obj_n, pts_n = newton_finish(lay, prob, offsets, st, settings, pts0)
-        cost = cost_vector(prob, lay.d, settings.penalty)
-        obj = kn.lead_sum(cost * st.x)
-        tol = _tolerance(st.x.dtype)
-        # Newton's point replaces the exchange's where it is no more violated and no worse.
-        no_worse = obj_n <= obj + 1e3 * tol * (1 + jnp.abs(obj))
-        take = (viol_n <= jnp.maximum(viol, 10 * tol)) & no_worse
-        take = take | (viol_n < 0.25 * viol)
-        st = st._replace(x=jnp.where(take, x_n, st.x))
-        viol = jnp.where(take, viol_n, viol)
-        pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), pts_n, pts0)
-    return Solution(st.x, viol, pivots, st.fam, st.tau, st.sgn, pts)
+        tree = jax.tree_util.tree_map(scatter, tree, (sub[0], sub[2], sub[3]))
+        out = jax.tree_util.tree_map(scatter, out, res)
+        again = early & ~res[-1] & (first < rounds)
+        pending = pending.at[put].set(again, mode="drop")
+        late = late | pending
+        return j + 1, tree, out, pending, late
+
+    def more(c):
+        j, _, _, pending, _ = c
+        return (j < jobs) | jnp.any(pending)
+
+    _, _, out, _, late = jax.lax.while_loop(more, job, (jnp.int32(0), tree, out, zero, zero))
+    x, viol, pts, (fam, tau, sgn), _ = out
+    return Solution(x, viol, pivots, fam, tau, sgn, pts, ~late)

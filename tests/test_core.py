@@ -128,6 +128,36 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set):
     np.testing.assert_allclose(np.asarray(plan.peak_acceleration), chk.peak_acceleration, rtol=1e-4)
 
 
+def test_later_exchange_rounds_in_chunks_reach_the_dense_lp(x64, lp_set):
+    """The exact solve's segments not optimal after the first exchange rounds continue in
+    chunks of `width` columns (`_exchange.solve`). With first_pivots=8 on the 40 problems of
+    `lp_set` (chunks of 8), more than 8 continue, so at least two later chunks run, gathered
+    and scattered back: every plan's peak is that of the dense LP (float64, 1,001 points) to
+    within the solver's 1e-4 margin and the grid's 1e-6 relaxation, and every LP-feasible plan
+    meets its rows to 1e-9 in continuous time."""
+    from jaxqpso import _exact
+    from jaxqpso import _exchange as ex
+
+    ps, sols = lp_set
+    settings = ex.ExchangeSettings(first_pivots=8)
+
+    @jax.jit
+    def solve(p):
+        prob, _, scale = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
+        with jax.numpy_rank_promotion("allow"):
+            sol = ex.solve(ex.layout(10, settings.grid), prob, settings)
+        return sol.x[ex.layout(10, settings.grid).d] * scale, sol.violation, sol.early
+
+    peak, viol, early = (np.asarray(a) for a in solve(_problem(ps, jnp.float64)))
+    assert np.sum(~early) > 8
+    ok = np.array([s.status == "optimal" for s in sols])
+    lp_peak = np.array([s.peak_acceleration for s in sols])
+    assert np.all(viol[ok] <= 1e-9)
+    gap = peak[ok] / lp_peak[ok] - 1
+    assert gap.min() >= -1e-6
+    assert gap.max() <= 1e-4 + 1e-6
+
+
 def test_a_maximum_between_grid_points_is_found(x64):
     """Problem 5 of the seed-7 tuning set (bench/core_quality.py): the dense LP solves it with a
     0.5 % margin (its optimum is the boundary acceleration a0), but the velocity of the optimal
