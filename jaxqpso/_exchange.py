@@ -821,8 +821,8 @@ def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float,
         return _continuous_row(lay, prob, offsets, st, settings.polish_steps)
 
     def exchange_round(carry):
-        st, r, best, best_v = carry
-        st = st._replace(done=jnp.zeros_like(st.done) if live is None else ~live)
+        st0, r, best0, best_v0 = carry
+        st = st0._replace(done=jnp.zeros_like(st0.done) if live is None else ~live)
         st = refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1)
         # Each segment keeps the state of its round of least continuous violation: in float32
         # a pivot on a nearly singular basis can undo what the rounds before it found.
@@ -831,10 +831,21 @@ def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float,
         # ended: priced at binv @ hb, a drifted basis row can look violated and be skipped as
         # already in the basis (see `_pivot_loop`); the next round prices at the refined x.
         still = v > tol * jnp.maximum(1.0, jnp.abs(st.x[lay.d]))
+        better = v <= best_v0
+        best = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), st, best0)
+        best_v = jnp.where(better, v, best_v0)
+        # A round without a pivot leaves a segment as it was (and done): the next would be the
+        # same round again. So a segment's plan does not depend on how many rounds its chunk
+        # runs, that is on the other segments of the chunk.
+        moved = st.pivots != st0.pivots
         st = st._replace(done=st.done & ~still)
-        better = v <= best_v
-        best = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), st, best)
-        return st, r + 1, best, jnp.where(better, v, best_v)
+
+        def keep(a, b):
+            return jnp.where(moved, a, b)
+
+        st = jax.tree_util.tree_map(keep, st, st0)._replace(done=st.done | ~moved)
+        best = jax.tree_util.tree_map(keep, best, best0)
+        return st, r + 1, best, keep(best_v, best_v0)
 
     def more(carry):
         # Another round while some segment found a violated candidate in the last.
