@@ -354,6 +354,31 @@ def test_float32_boundary_conditions_hold_for_large_coefficients():
     assert np.all(verify.check_plans(seen, plan.coeffs)["boundary_error"] <= 1e-6)
 
 
+def test_a_maximum_away_from_the_active_ones_is_priced():
+    """Problem 3088 of `reference.random_problems(3, 4096)`, planned (float32, default
+    pipeline) in its tile of 512 (problems 3072-3583). The dense LP solves it with a 0.5 %
+    margin. Its jerk had a maximum 0.7 % over jmax between two grid points while the exchange
+    priced, per family, the most violated grid point and the grid point of the quadratic
+    estimate's most violated maximum: both lay next to a jerk row at its limit, whose own
+    candidate was priced already. The exchange stopped with the plan certified infeasible,
+    in both solvers. With the estimate's most violated maximum away from the basis rows
+    priced instead, the plan is certified, its dense check (20,001 points) holds every limit
+    to float32 rounding and its certified peak is not below the dense LP's optimum."""
+    ps = reference.random_problems(3, 4096)
+    rows = {k: ps[k][3072:3584] for k in FIELDS}
+    i = 3088 - 3072
+    row = {k: float(rows[k][i]) for k in FIELDS}
+    margin = {k: row[k] * (0.995 if k in ("vmax", "amax", "jmax") else 1.0) for k in row}
+    assert reference.sampled_lp(margin, 10, 1001).status == "optimal"
+    plan = host(plan_segments(problem_of(rows), key=jax.random.key(0), tile=TILE))
+    assert bool(plan.feasible[i])
+    seen = {k: np.array([float(np.float32(v))]) for k, v in row.items()}
+    chk = reference.dense_check(seen, np.asarray(plan.coeffs[i : i + 1], np.float64), 20001)
+    assert chk.max_violation[0] <= 1e-5
+    lp = reference.sampled_lp({k: v[0] for k, v in seen.items()}, 10, 1001)
+    assert float(plan.peak_acceleration[i]) >= lp.peak_acceleration * (1 - 1e-5)
+
+
 def test_independent_checker_finds_violations_and_boundary_errors():
     """The checker used below is not vacuous: it measures a known continuous maximum between
     grid points to 1e-12, and flags a plan claimed feasible that exceeds amax by 1e-4 and a plan
