@@ -578,29 +578,31 @@ def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, coef, x) -> jax.Arr
 
 
 def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
-    """Polished candidate maxima: (fam, tau, sgn, residual), each (C, B), C = 6 + k.
+    """Polished candidate maxima: (fam, tau, sgn, residual), each (C, B), C = 9 + k.
 
-    The candidates are the maxima near each polynomial basis row and, per family, near two
-    grid points: that of `_grid_estimate`'s most violated maximum, and that of its most
-    violated maximum away from the family's basis rows of the same sign (farther than the
-    polish bracket), each located by `polish`. The second stands where the most violated grid
-    point stood: that point lies next to a basis row at its limit (an active maximum, priced
-    already by that row's candidate), and the estimate's first choice can be such a point
-    too. Then a maximum over the limit elsewhere went unpriced: 0.7 % over jmax between two
-    grid points, the plan certified infeasible where the dense LP solves it with a 0.5 %
-    margin (float32, `reference.random_problems(3, 4096)` problem 3088; README).
+    The candidates are the maxima near each polynomial basis row and, per family, near three
+    grid points: the most violated one, that of `_grid_estimate`'s most violated maximum, and
+    that of its most violated maximum away from the family's basis rows of the same sign
+    (farther than the polish bracket), each located by `polish`. The first two often lie
+    next to a basis row at its limit (an active maximum, priced already by that row's
+    candidate); then a maximum over the limit elsewhere went unpriced without the third: 0.7 %
+    over jmax between two grid points, the plan certified infeasible where the dense LP
+    solves it with a 0.5 % margin (float32, `reference.random_problems(3, 4096)` problem
+    3088; README). The third in place of the most violated grid point planned a float32
+    problem 0.33 % above the optimum (`bench/core_quality.py`, seed 0, problem 45).
     """
     x = st.x
     d = lay.d
     g = lay.tau.shape[0]
-    vals, _ = _grid_values(lay, prob, offsets, x)
+    vals, res = _grid_values(lay, prob, offsets, x)
     coefs = family_coefs(lay, prob, x)
     gfam, gtau, gsgn = [], [], []
     for f in range(3):
         rows = slice(f * g, (f + 1) * g)
-        # Two grid candidates per family: the grid points whose neighbourhood holds the most
-        # violated maximum by a quadratic model (`_grid_estimate`), among all grid points and
-        # among those away from the family's basis rows of the same sign.
+        # Three grid candidates per family: the most violated grid point, and the grid points
+        # whose neighbourhood holds the most violated maximum by a quadratic model
+        # (`_grid_estimate`), among all grid points and among those away from the family's
+        # basis rows of the same sign.
         est = _grid_estimate(lay, prob, f, vals[rows], coefs[f], x)
         side = jnp.where(vals[rows] >= 0, 1.0, -1.0)
         near = (
@@ -608,7 +610,7 @@ def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
             & (jnp.abs(jnp.asarray(lay.tau, x.dtype)[:, None, None] - st.tau[None])
                <= lay.half_width)
         )  # (g, k, B)
-        for r in (jnp.where(jnp.any(near, axis=1), jnp.inf, est), est):
+        for r in (res[rows], est, jnp.where(jnp.any(near, axis=1), jnp.inf, est)):
             _, i = kn.lead_argmin(r)
             v = jnp.take_along_axis(vals[rows], i[None], axis=0)[0]
             gfam.append(jnp.full_like(i, f))

@@ -362,7 +362,7 @@ def test_a_maximum_away_from_the_active_ones_is_priced():
     estimate's most violated maximum: both lay next to a jerk row at its limit, whose own
     candidate was priced already. The exchange stopped with the plan certified infeasible,
     in both solvers. With the estimate's most violated maximum away from the basis rows
-    priced instead, the plan is certified, its dense check (20,001 points) holds every limit
+    priced too, the plan is certified, its dense check (20,001 points) holds every limit
     to float32 rounding and its certified peak is not below the dense LP's optimum."""
     ps = reference.random_problems(3, 4096)
     rows = {k: ps[k][3072:3584] for k in FIELDS}
