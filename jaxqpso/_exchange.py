@@ -21,9 +21,10 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
 2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8, whose
    entering row is found in continuous time:
    the candidates are the maxima of each family near each basis row, near each family's
-   worst grid point and near the grid point whose neighbourhood holds its most violated
+   worst grid point and near the grid points whose neighbourhood holds its most violated
    maximum by a quadratic model (`_grid_estimate`: a maximum between grid points that is
-   neither of the others would otherwise go unpriced), each located by Newton's method on the
+   neither of the others would otherwise go unpriced), among all grid points and among those
+   away from the family's basis rows (`_candidates`), each located by Newton's method on the
    polynomial's derivative (`polish`). The violation between grid points falls from about
    1e-3 to below 1e-8 for almost all segments within 24-32 pivots (the convergence is linear:
    a maximum between grid points stays represented by two nearby rows); a Newton finish on the local
@@ -35,13 +36,13 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    first `first_pivots` pivots of every chunk, each followed by the Newton finish; a segment
    whose plan then meets every row (to 10 x the tolerance) with nonnegative multipliers, or
    within 100 x the tolerance of the exchange's objective (that of a relaxation), is optimal
-   and stops (`_finish`). The others (about 9 % in float32, 13 % in float64, tuning set) are
+   and stops (`_finish`). The others (about 9 % in float32, 13 % in float64, random problems) are
    gathered, `width` at a time, for the later rounds and a second finish. A round runs while
    some segment of its chunk found a violated candidate, so without the chunks a tile's
    rounds ran until its slowest segment was done: 48 pivots for nearly every tile. The first
    rounds and the later ones are one traced body (`solve`), so the programme compiles one
-   exchange. A segment's plan depends only on its own data; the rounds a chunk runs depend
-   on its other segments, which moves a plan at rounding level only (README, batch sizes).
+   exchange. A round without a pivot leaves a segment as it was, so the rounds its chunk
+   runs (set by its other segments) do not change its plan.
 
 The solver does not certify anything: `_certificate` proves the final plan's limits on hulls,
 and the caller shrinks the limits by a small margin beforehand so that what remains of the
@@ -810,7 +811,6 @@ def newton_finish(lay: Layout, prob: Problem, offsets, st: _State, settings, pts
     if pts is None:
         pts = active_points(lay, prob, st, settings)
     cost = cost_vector(prob, d, settings.penalty)
-
     x, pts = jax.lax.fori_loop(
         0, settings.newton_steps,
         lambda _, c: _newton_step(lay, prob, c[0], c[1], cost), (st.x, pts),
@@ -874,10 +874,11 @@ def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float,
 def _finish(lay, prob, offsets, best: _State, settings) -> tuple:
     """The solution from an exchange's best state: refined, Newton-finished where that is no
     worse (`newton_finish`). Returns (x, violation, points, basis rows, resolved): `resolved`
-    marks the segments whose x meets every row to within 10 x the tolerance at an objective no more
-    than 100 x the tolerance (relative) above the exchange's: the exchange's objective is that
-    of a relaxation (an LP on fewer rows), so such an x is optimal to within that much, and
-    further exchange rounds could not improve it (`solve`)."""
+    marks the segments whose x meets every row to within 10 x the tolerance and either has
+    nonnegative multipliers at its active points or an objective no more than 100 x the
+    tolerance (relative) above the exchange's. The exchange's objective is that of a
+    relaxation (an LP on fewer rows), a lower bound; so such an x is optimal (to within that
+    much), and further exchange rounds would not improve it (`solve`)."""
     tol = _tolerance(best.x.dtype)
     st = refine(lay, prob, best)
     viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)

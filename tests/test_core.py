@@ -330,8 +330,8 @@ def test_plans_agree_across_batch_sizes_and_tiles():
     relative, float32 plans), feasibility agrees except on at most one row, and where both are
     feasible the certified peaks agree to 5e-3 relative (each plan is within the float32
     solver's gap to the optimum, README). A row that changes its verdict need not be near a
-    limit: on 1,000 problems (seed 9) 4 rows differ between tiles of 8 and 64, their larger
-    violation up to 3.2e-4, and the peaks of jointly feasible rows agree to 2.1e-4 (before
+    limit: on 1,000 problems (seed 9) 3 rows differ between tiles of 8 and 64, their larger
+    violation up to 4.2e-4, and the peaks of jointly feasible rows agree to 1.9e-4 (before
     each segment kept its best exchange round: 5 rows, up to 0.18, and one row's peaks 12 %
     apart; README, "Guarantees"); on these 24 problems at most one differs. Coefficients may
     differ where the optimum is not unique."""
