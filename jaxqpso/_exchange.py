@@ -940,8 +940,10 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     inf = jnp.full((batch,), jnp.inf, dtype)
     tree = (st, st, inf)  # each segment's exchange state, best state and least violation
     zero = jnp.zeros((batch,), bool)
-    out = jax.eval_shape(lambda t: _finish(lay, prob, offsets, t[1], settings), tree)
-    out = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
+    # `_finish`'s outputs, filled in by the jobs: x, violation, points, basis rows, resolved.
+    int_rows = jnp.zeros_like(st.fam)
+    out = (jnp.zeros_like(st.x), inf, _Points(int_rows, int_rows, st.tau, st.sgn, st.y),
+           (int_rows, st.tau, st.sgn), zero)
 
     def job(c):
         # One chunk of `width` segments: the first rounds of segments j * width.. (j < jobs),
