@@ -79,7 +79,8 @@ class ExchangeSettings(NamedTuple):
         rounds stop after the first in which every segment of the chunk is done.
       first_pivots: pivots of the first rounds, after which the segments that are optimal stop
         and the others continue in chunks (module docstring; first_pivots >= exchange_pivots:
-        no later rounds).
+        no later rounds). 16, not 8: with 8 the exact mode was ~12 % faster but float64 plans
+        up to 1e-5 (relative) worse (README, "Planner core against the exact optimum").
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
