@@ -898,9 +898,10 @@ def _finish(lay, prob, offsets, best: _State, settings) -> tuple:
         viol = jnp.where(take, viol_n, viol)
         pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), pts_n, pts)
     met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
-    # Optimal: x meets every row and either its points' multipliers are nonnegative (the KKT
-    # conditions of the semi-infinite LP at Newton's point; the exchange's own multipliers
-    # always are) or its objective is within 100 x the tolerance of the exchange's.
+    # Optimal: x meets every row and either its points' multipliers are nonnegative (the sign
+    # condition of the KKT conditions at Newton's point, whose stationarity is what its steps
+    # converge to and is not checked; the exchange's own multipliers are always nonnegative)
+    # or its objective is within 100 x the tolerance of the exchange's (a lower bound).
     signs = jnp.min(jnp.where(pts.kind != 0, pts.y, 0.0), axis=0) >= -10 * tol
     resolved = met & (signs | (obj_x <= obj + 1e2 * tol * (1 + jnp.abs(obj))))
     return x, viol, pts, (st.fam, st.tau, st.sgn), resolved
