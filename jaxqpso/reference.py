@@ -11,6 +11,8 @@ with plain floats and NumPy arrays in and out:
   uniform subdivision) as a linear programme (HiGHS).
 - `sampled_lp`: the same polynomial model with limits and objective imposed only at sample times:
   a relaxation, so a lower bound on the true degree-n optimum. `sampled_lp <= true <= hull_lp`.
+- `least_jerk_lp`: on the same samples, the least peak |jerk| among plans within a given peak
+  |a|: the second stage of the lexicographic optimum that the planner's tie-break approximates.
 - `continuous_optimum`: piecewise-constant jerk on a fine grid, the continuous-time reference
   that shows what restricting a(t) to one polynomial costs.
 - `time_optimal_duration`, `ruckig_fixed_duration`: the jerk-limited time-optimal generator
@@ -59,6 +61,7 @@ __all__ = [
     "dense_check",
     "evaluate",
     "hull_lp",
+    "least_jerk_lp",
     "random_problems",
     "ruckig_fixed_duration",
     "sampled_lp",
@@ -515,6 +518,59 @@ def sampled_lp(problem: Any, degree: int, num_samples: int = 1001) -> LPSolution
     g_vel = _basis(n + 1, tau) @ _integral_matrix(n)
     g_jerk = _basis(n - 1, tau) @ _derivative_matrix(n)
     return _finish(*_solve_model(n, z, g_acc, g_vel, g_jerk), z, n)
+
+
+def least_jerk_lp(
+    problem: Any, degree: int, peak_acceleration: float, num_samples: int = 1001
+) -> float:
+    """The least peak |jerk| of the degree-n model among plans whose |a| stays within
+    `peak_acceleration` (and the limits), all imposed at `num_samples` sample times.
+
+    With `peak_acceleration` the optimum of `sampled_lp`, this is the second stage of the
+    lexicographic optimum (least peak |a|, then least peak |jerk|): what the planner's
+    tie-break approximates with a small weight on the peak jerk. Like `sampled_lp` a
+    relaxation, so a lower bound on the degree-n value. NaN when no plan meets the bound.
+
+    >>> table1 = dict(p0=100.0, v0=300.0, a0=-350.0, p1=-800.0, v1=-50.0, a1=0.0, duration=8.0,
+    ...               vmax=800.0, amax=400.0, jmax=200.0)
+    >>> least_jerk_lp(table1, 10, 350.0) < 200.0  # below jmax: the tie-break has room
+    True
+    """
+    _require_scipy()
+    n = _check_degree(degree)
+    if int(num_samples) != num_samples or num_samples < 2:
+        raise ValueError(f"num_samples: must be an integer >= 2, got {num_samples}")
+    pr = _scalar_problem(problem)
+    z = _normalise(pr)
+    tau = np.linspace(0.0, 1.0, int(num_samples))
+    g_acc = _basis(n, tau)
+    g_vel = _basis(n + 1, tau) @ _integral_matrix(n)
+    g_jerk = _basis(n - 1, tau) @ _derivative_matrix(n)
+    e, rhs = _boundary_rows(n, z)
+    m = n + 1
+    na, nv, nj = len(g_acc), len(g_vel), len(g_jerk)
+    # Variables (beta, s_j): |a| <= peak, |v| <= vlim, |jerk| <= s_j <= jlim; minimise s_j.
+    a_ub = np.block([
+        [g_acc, np.zeros((na, 1))],
+        [-g_acc, np.zeros((na, 1))],
+        [g_vel, np.zeros((nv, 1))],
+        [-g_vel, np.zeros((nv, 1))],
+        [g_jerk, -np.ones((nj, 1))],
+        [-g_jerk, -np.ones((nj, 1))],
+    ])  # fmt: skip
+    peak = min(float(peak_acceleration), pr["amax"]) / z.aref
+    b_ub = np.concatenate([
+        np.full(2 * na, peak), np.full(nv, z.vlim - z.v0), np.full(nv, z.vlim + z.v0),
+        np.zeros(2 * nj),
+    ])  # fmt: skip
+    cost = np.zeros(m + 1)
+    cost[-1] = 1.0
+    bounds = [(None, None)] * m + [(0.0, z.jlim)]
+    res = _highs("least-jerk LP", cost, a_ub, b_ub, np.hstack([e, np.zeros((4, 1))]), rhs,
+                 bounds, allowed=(0, 2))  # fmt: skip
+    if res.status != 0:
+        return float("nan")
+    return float(res.x[-1]) * z.aref / pr["duration"]
 
 
 def continuous_optimum(

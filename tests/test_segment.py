@@ -90,14 +90,23 @@ def test_table1_reaches_the_boundary_acceleration():
 
 
 def test_tie_break_lowers_the_peak_jerk_among_equal_peaks(x64):
-    # At T = 8 many plans share the peak |a0| = 350; the tie-break picks the least peak jerk.
+    """At T = 8 many plans share the least peak |a| = |a0| = 350; the tie-break picks the one
+    of least peak jerk. Reference: the lexicographic optimum by two dense-grid LPs (HiGHS,
+    `reference.sampled_lp`, then `reference.least_jerk_lp` within that peak, 2,001 samples, a
+    relaxation). The plan's peak jerk (dense, 8,001 points) is no lower than that bound and
+    within 1e-6 relative above it (the exchange's objective tolerance, 1e-9 relative, over the
+    weight 1e-5, allows about 1e-4; observed: 8e-8)."""
     table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 8.0, 800.0, 400.0, 200.0)
-    with_tb = plan_segments(table1, key=jax.random.key(0), solver="exact")
-    without = plan_segments(table1, key=jax.random.key(0), solver="exact", tie_break=0.0)
-    t = jnp.linspace(0, 8.0, 8001)
-    jerk = [float(jnp.abs(evaluate(table1, p.coeffs, t)[3]).max()) for p in (with_tb, without)]
-    assert abs(float(with_tb.peak_acceleration) - 350) < 0.05
-    assert jerk[0] < jerk[1]
+    plan = plan_segments(table1, key=jax.random.key(0), solver="exact")
+    assert bool(plan.feasible)
+    assert abs(float(plan.peak_acceleration) - 350) < 0.05
+    row = {k: float(v) for k, v in zip(SegmentProblem._fields, table1, strict=True)}
+    peak = reference.sampled_lp(row, 10, 2001).peak_acceleration
+    assert abs(peak - 350) < 1e-6  # the peak is tied: |a(0)| = 350 whatever the plan
+    least = reference.least_jerk_lp(row, 10, float(plan.peak_acceleration), 2001)
+    assert least < 0.6 * row["jmax"]  # the tie-break has room: jerk is not at its limit
+    jerk = float(jnp.abs(evaluate(table1, plan.coeffs, jnp.linspace(0, 8.0, 8001))[3]).max())
+    assert least * (1 - 1e-9) <= jerk <= least * (1 + 1e-6)
 
 
 @pytest.mark.parametrize("objective", ["peak_jerk", "acceleration_squared", "jerk_squared"])
