@@ -488,6 +488,31 @@ def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) 
     return _apply(st, upd)
 
 
+def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count: int, tol: float):
+    """`count` pivots priced by `price`, `refine` (one step), and the continuous violation at
+    the refined x: (state, (B,) violation >= 0).
+
+    The violation is the pricing of one more trip, without its pivot: one traced copy of the
+    candidates' pricing serves both (a `continuous_violation` after the loop compiled a second
+    copy of every kernel of `_candidates`)."""
+
+    def body(it, carry):
+        st, upd, _ = carry
+        applied = _apply(st, upd)
+        # As in `_pivot_loop`: the first trip prices at the state's own (refined) x.
+        st = applied._replace(x=jnp.where(it == 0, st.x, applied.x))
+        last = it == count
+        st = jax.lax.cond(last, lambda s: refine(lay, prob, s, steps=1), lambda s: s, st)
+        row = price(st)
+        new, new_upd = _plan(st, row, tol)
+        st, upd = jax.lax.cond(last, lambda: (st, _no_update(st)), lambda: (new, new_upd))
+        return st, upd, row.r
+
+    r0 = jnp.zeros(st.done.shape, st.x.dtype)
+    st, _, r = jax.lax.fori_loop(0, count + 1, body, (st, _no_update(st), r0))
+    return st, jnp.maximum(-r, 0.0)
+
+
 def _grid_row(lay: Layout, prob: Problem, offsets, x) -> _Row:
     """The most violated grid row (or scalar row) at x."""
     dtype = x.dtype
@@ -840,10 +865,9 @@ def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float,
     def exchange_round(carry):
         st0, r, best0, best_v0 = carry
         st = st0._replace(done=jnp.zeros_like(st0.done) if live is None else ~live)
-        st = refine(lay, prob, _pivot_loop(st, price, per, tol), steps=1)
+        st, v = _priced_pivots(lay, prob, st, price, per, tol)
         # Each segment keeps the state of its round of least continuous violation: in float32
         # a pivot on a nearly singular basis can undo what the rounds before it found.
-        v = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
         # A segment still violated at the refined x is not done, however its last pricing
         # ended: priced at binv @ hb, a drifted basis row can look violated and be skipped as
         # already in the basis (see `_pivot_loop`); the next round prices at the refined x.
