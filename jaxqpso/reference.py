@@ -510,14 +510,20 @@ def sampled_lp(problem: Any, degree: int, num_samples: int = 1001) -> LPSolution
     """
     _require_scipy()  # the ImportError before any work
     n = _check_degree(degree)
+    z = _normalise(_scalar_problem(problem))
+    return _finish(*_solve_model(n, z, *_sampled_rows(n, num_samples)), z, n)
+
+
+def _sampled_rows(n: int, num_samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Acceleration, velocity (minus v0) and jerk rows of the degree-n model at `num_samples`
+    equally spaced times of [0, 1], ends included (normalised units)."""
     if int(num_samples) != num_samples or num_samples < 2:
         raise ValueError(f"num_samples: must be an integer >= 2, got {num_samples}")
-    z = _normalise(_scalar_problem(problem))
     tau = np.linspace(0.0, 1.0, int(num_samples))
     g_acc = _basis(n, tau)
     g_vel = _basis(n + 1, tau) @ _integral_matrix(n)
     g_jerk = _basis(n - 1, tau) @ _derivative_matrix(n)
-    return _finish(*_solve_model(n, z, g_acc, g_vel, g_jerk), z, n)
+    return g_acc, g_vel, g_jerk
 
 
 def least_jerk_lp(
@@ -538,14 +544,9 @@ def least_jerk_lp(
     """
     _require_scipy()
     n = _check_degree(degree)
-    if int(num_samples) != num_samples or num_samples < 2:
-        raise ValueError(f"num_samples: must be an integer >= 2, got {num_samples}")
     pr = _scalar_problem(problem)
     z = _normalise(pr)
-    tau = np.linspace(0.0, 1.0, int(num_samples))
-    g_acc = _basis(n, tau)
-    g_vel = _basis(n + 1, tau) @ _integral_matrix(n)
-    g_jerk = _basis(n - 1, tau) @ _derivative_matrix(n)
+    g_acc, g_vel, g_jerk = _sampled_rows(n, num_samples)
     e, rhs = _boundary_rows(n, z)
     m = n + 1
     na, nv, nj = len(g_acc), len(g_vel), len(g_jerk)

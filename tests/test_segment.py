@@ -94,8 +94,8 @@ def test_tie_break_lowers_the_peak_jerk_among_equal_peaks(x64):
     of least peak jerk. Reference: the lexicographic optimum by two dense-grid LPs (HiGHS,
     `reference.sampled_lp`, then `reference.least_jerk_lp` within that peak, 2,001 samples, a
     relaxation). The plan's peak jerk (dense, 8,001 points) is no lower than that bound and
-    within 1e-6 relative above it (the exchange's objective tolerance, 1e-9 relative, over the
-    weight 1e-5, allows about 1e-4; observed: 8e-8)."""
+    within 1e-6 relative above it (the finish accepts an objective 100 x 1e-11 relative above
+    the exchange's, which over the weight 1e-5 allows about 1e-4; observed: 8e-8)."""
     table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 8.0, 800.0, 400.0, 200.0)
     plan = plan_segments(table1, key=jax.random.key(0), solver="exact")
     assert bool(plan.feasible)
