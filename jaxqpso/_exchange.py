@@ -830,9 +830,9 @@ def active_points(lay: Layout, prob: Problem, st: _State, settings) -> _Points:
     return _merge(st, jnp.where(poly, tau, st.tau))
 
 
-def newton_finish(lay: Layout, prob: Problem, offsets, st: _State, settings, pts=None) -> tuple:
-    """Newton's point from the exchange's basis, its continuous-time violation, objective and
-    active points."""
+def newton_finish(lay: Layout, prob: Problem, st: _State, settings, pts=None) -> tuple:
+    """Newton's point from the exchange's basis: (x, finite, objective, active points); where
+    Newton's steps left a non-finite x (finite False), x is the exchange's."""
     d = lay.d
     if pts is None:
         pts = active_points(lay, prob, st, settings)
@@ -843,11 +843,24 @@ def newton_finish(lay: Layout, prob: Problem, offsets, st: _State, settings, pts
     )
     finite = jnp.all(jnp.isfinite(x), axis=0)
     x = jnp.where(finite, x, st.x)
-    viol = continuous_violation(
-        lay, prob, offsets, st._replace(x=x, fam=pts.fam, tau=pts.tau, sgn=pts.sgn),
-        settings.polish_steps,
-    )
-    return x, jnp.where(finite, viol, jnp.inf), kn.lead_sum(cost * x), pts
+    return x, finite, kn.lead_sum(cost * x), pts
+
+
+def _violations(lay: Layout, prob: Problem, offsets, st: _State, points: list, steps: int):
+    """(n, B) continuous violations of st with each of n (x, fam, tau, sgn), by one traced copy
+    of the candidates' pricing: a loop over them (two calls of `continuous_violation` compiled
+    every candidate kernel twice)."""
+    stacked = [jnp.stack(a) for a in zip(*points, strict=True)]
+
+    def body(i, out):
+        x, fam, tau, sgn = (a[i] for a in stacked)
+        viol = continuous_violation(
+            lay, prob, offsets, st._replace(x=x, fam=fam, tau=tau, sgn=sgn), steps
+        )
+        return out.at[i].set(viol)
+
+    out = jnp.zeros((len(points),) + st.done.shape, st.x.dtype)
+    return jax.lax.fori_loop(0, len(points), body, out)
 
 
 # --------------------------------------------------------------------------- driver
@@ -906,13 +919,21 @@ def _finish(lay, prob, offsets, best: _State, settings) -> tuple:
     much), and further exchange rounds would not improve it (`solve`)."""
     tol = _tolerance(best.x.dtype)
     st = refine(lay, prob, best)
-    viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
     pts = active_points(lay, prob, st, settings)
     cost = cost_vector(prob, lay.d, settings.penalty)
     obj = kn.lead_sum(cost * st.x)
     x, obj_x = st.x, obj
-    if settings.newton_steps:
-        x_n, viol_n, obj_n, pts_n = newton_finish(lay, prob, offsets, st, settings, pts)
+    if not settings.newton_steps:
+        viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
+    else:
+        x_n, finite, obj_n, pts_n = newton_finish(lay, prob, st, settings, pts)
+        # The violations of the exchange's x and Newton's, each priced at its own points.
+        viol, viol_n = _violations(
+            lay, prob, offsets, st,
+            [(st.x, st.fam, st.tau, st.sgn), (x_n, pts_n.fam, pts_n.tau, pts_n.sgn)],
+            settings.polish_steps,
+        )
+        viol_n = jnp.where(finite, viol_n, jnp.inf)
         # Newton's point replaces the exchange's where it is no more violated and no worse.
         no_worse = obj_n <= obj + 1e3 * tol * (1 + jnp.abs(obj))
         take = (viol_n <= jnp.maximum(viol, 10 * tol)) & no_worse
