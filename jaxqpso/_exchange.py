@@ -909,14 +909,21 @@ def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float,
     return jax.lax.while_loop(more, exchange_round, carry)
 
 
-def _finish(lay, prob, offsets, best: _State, settings) -> tuple:
+def _finish(lay, prob, offsets, best: _State, settings, best_v=None) -> tuple:
     """The solution from an exchange's best state: refined, Newton-finished where that is no
     worse (`newton_finish`). Returns (x, violation, points, basis rows, resolved): `resolved`
     marks the segments whose x meets every row to within 10 x the tolerance and either has
     nonnegative multipliers at its active points or an objective no more than 100 x the
     tolerance (relative) above the exchange's. The exchange's objective is that of a
     relaxation (an LP on fewer rows), a lower bound; so such an x is optimal (to within that
-    much), and further exchange rounds would not improve it (`solve`)."""
+    much), and further exchange rounds would not improve it (`solve`).
+
+    `best_v`: (B,) the continuous violation of `best.x` itself (the exchange rounds price it).
+    Where neither the refined x nor Newton's meets the rows and `best.x` is less than a quarter
+    as violated, `best.x` is the result (not resolved): refining a basis whose rows come in
+    near pairs at one maximum of |a| (a nearly singular basis) can move x far off in float32.
+    Seen on one machine's float32 rounding: seed 9, problem 2, tile of 64, refined to a
+    violation of 0.12 from the round's 1.4e-4, and a peak 3.8 % above the optimum."""
     tol = _tolerance(best.x.dtype)
     st = refine(lay, prob, best)
     pts = active_points(lay, prob, st, settings)
@@ -943,13 +950,20 @@ def _finish(lay, prob, offsets, best: _State, settings) -> tuple:
         viol = jnp.where(take, viol_n, viol)
         pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), pts_n, pts)
     met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
+    fam, tau, sgn = st.fam, st.tau, st.sgn
+    if best_v is not None:
+        back = ~met & (best_v < 0.25 * viol)
+        x = jnp.where(back, best.x, x)
+        viol = jnp.where(back, best_v, viol)
+        fam, tau = jnp.where(back, best.fam, fam), jnp.where(back, best.tau, tau)
+        sgn = jnp.where(back, best.sgn, sgn)
     # Optimal: x meets every row and either its points' multipliers are nonnegative (the sign
     # condition of the KKT conditions at Newton's point, whose stationarity is what its steps
     # converge to and is not checked; the exchange's own multipliers are always nonnegative)
     # or its objective is within 100 x the tolerance of the exchange's (a lower bound).
     signs = jnp.min(jnp.where(pts.kind != 0, pts.y, 0.0), axis=0) >= -10 * tol
     resolved = met & (signs | (obj_x <= obj + 1e2 * tol * (1 + jnp.abs(obj))))
-    return x, viol, pts, (st.fam, st.tau, st.sgn), resolved
+    return x, viol, pts, (fam, tau, sgn), resolved
 
 
 def _columns(tree, idx):
@@ -1009,7 +1023,7 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         r0 = jnp.where(early, 0, first).astype(jnp.int32)
         sub = _exchange_rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v),
                                settings, jnp.where(early, first, rounds), tol, valid)
-        res = _finish(lay, sub_prob, sub_offsets, sub[2], settings)
+        res = _finish(lay, sub_prob, sub_offsets, sub[2], settings, sub[3])
         put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
 
         def scatter(a, b):

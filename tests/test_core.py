@@ -356,6 +356,19 @@ def test_plans_agree_across_batch_sizes_and_tiles():
             np.asarray(b.peak_acceleration)[~differ],
             rtol=5e-3,
         )
+    # Each tiling's claimed-feasible peaks against the true optimum of the degree (dense-grid
+    # LP, 1,001 points, HiGHS): within 1e-3 relative (measured: 7.9e-5 at the worst, tile 64).
+    # Refining a nearly singular exchange basis once sent row 2 at tile 64 to 3.8 % above it,
+    # still certified and feasible; the finish now keeps the exchange's best round there
+    # (`_exchange._finish`).
+    optimum = np.array([
+        reference.sampled_lp({k: float(ps[k][i]) for k in FIELDS}, 10, 1001).peak_acceleration
+        for i in range(24)
+    ])  # fmt: skip
+    for plan in (full8, full64):
+        claimed = np.asarray(plan.feasible)
+        gap = np.asarray(plan.peak_acceleration, np.float64)[claimed] / optimum[claimed] - 1
+        assert gap.max() <= 1e-3, gap.max()
 
 
 def test_tiles_run_in_threads_give_the_same_bits(monkeypatch, x64):

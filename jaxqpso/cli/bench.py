@@ -30,6 +30,8 @@ BENCHES = {
                      "30 min (LP cache: 10 min)", ("scipy", "ruckig")),
     "core_speed": ("throughput per solver, ruckig, compile time, memory, latency, gradients",
                    "10 min", ("ruckig",)),
+    "exact_profile": ("the exact solve's parts timed alone at 8, 64 and 512 segments", "5 min",
+                      ()),
     "example1": ("paper Example 1: PSO, QPSO, IQPSO on Sphere and Rastrigin", "3 min",
                  ("matplotlib",)),
     "example2": ("paper Example 2: the Table 1 segment against exact and peer trajectories",
