@@ -2,7 +2,7 @@
 (a kernel rewritten, a loop restructured, a test-only or compile-time change) is checked here
 before the quality and verification results of the planner it replaces are carried over.
 
-Each case plans a fixed set of problems (`verify.mixed_problems`: half random feasible problems,
+Each case plans a fixed set of problems (`reference.mixed_problems`: half random feasible problems,
 half stress cases, drawn once for both) in a fresh process, once with this tree and once with
 `--baseline REV` (exported with `git archive`, imported through PYTHONPATH, as in
 bench/core_speed.py), and compares every output field of `plan_segments` bit for bit; the
@@ -126,8 +126,9 @@ def main() -> None:
         return
     import jax
     import jaxlib
-    import verify
     from core_speed import _export
+
+    from jaxqpso import reference
 
     res = {
         "command": "python bench/bitwise.py " + " ".join(sys.argv[1:]),
@@ -149,7 +150,7 @@ def main() -> None:
         res["baseline"] = _export(args.baseline, tree)
         # One problem set, drawn here, for both revisions (seed 3).
         problems = os.path.join(folder, "problems.npz")
-        np.savez(problems, **verify.mixed_problems(3, args.count))
+        np.savez(problems, **reference.mixed_problems(3, args.count))
         for name in args.cases.split(","):
             paths = {label: os.path.join(folder, f"{name}-{label}.npz") for label in ("a", "b")}
             _run(name, problems, paths["a"], None)

@@ -2,13 +2,12 @@
 
 Each property is checked against an independent computation: power-basis polynomials from
 NumPy (`numpy.polynomial`), Gauss-Legendre quadrature, dense float64 evaluation, and the NumPy
-evaluator of bench/verify.py. Examples are derandomised (fixed) and few, to keep the file
-within its time budget; thresholds are stated next to each assertion.
+evaluator `jaxqpso.reference.check_plans` (which bench/verify.py runs at scale). Examples are
+derandomised (fixed) and few, to keep the file within its time budget; thresholds are stated
+next to each assertion.
 """
 
-import importlib.util
 from math import comb
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -17,15 +16,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import Polynomial
 
-from jaxqpso import SegmentProblem, _bernstein, evaluate, plan_segments
+from jaxqpso import SegmentProblem, _bernstein, evaluate, plan_segments, reference
 
-_spec = importlib.util.spec_from_file_location(
-    "verify", Path(__file__).resolve().parents[1] / "bench" / "verify.py"
-)
-verify = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(verify)
-
-FIELDS = verify.FIELDS
+FIELDS = reference.FIELDS
 PROPERTY = settings(
     derandomize=True,
     deadline=None,
@@ -97,7 +90,7 @@ def test_particular_solution_and_null_space_meet_the_boundary_conditions(x64, pr
     z = np.asarray(z[: degree - 3])
     scale = problem["amax"]
     for c in (c_p, c_p + (null @ z)[None, :] * scale):
-        err = verify.check_plans({k: np.array([problem[k]]) for k in FIELDS}, c)
+        err = reference.check_plans({k: np.array([problem[k]]) for k in FIELDS}, c)
         assert err["boundary_error"][0] <= 1e-9
 
 
@@ -149,7 +142,7 @@ def test_subdivided_hull_bounds_dense_maximum_and_max_abs_is_exact(x64, c, piece
     """Convex hull (the certificate): the largest |coefficient| over `pieces` sub-intervals is
     >= max |a| on 4001 dense points, and refining to 2 x pieces never loosens it.
     `max_abs` is the continuous maximum: >= the dense maximum and within 1e-9 relative of the
-    independent golden-section maximum of bench/verify.py."""
+    independent golden-section maximum of `reference.continuous_max_abs`."""
     n = len(c) - 1
     c = np.asarray(c)
     scale = max(float(np.abs(c).max()), 1e-300)
@@ -161,7 +154,7 @@ def test_subdivided_hull_bounds_dense_maximum_and_max_abs_is_exact(x64, c, piece
     assert hull >= dense - 1e-12 * scale
     assert finer <= hull + 1e-12 * scale
     exact = float(_bernstein.max_abs(jnp.asarray(c[None, :], jnp.float64))[0])
-    golden = float(verify.continuous_max_abs(c[None, :])[0])
+    golden = float(reference.continuous_max_abs(c[None, :])[0])
     assert exact >= dense - 1e-12 * scale
     assert abs(exact - golden) <= 1e-9 * scale
     assert exact <= hull + 1e-12 * scale
@@ -182,10 +175,10 @@ def test_plans_meet_boundary_conditions_and_certified_limits(rows):
     plan = plan_segments(as_problem(rows, jnp.float32), key=jax.random.key(0))
     plan = jax.tree_util.tree_map(np.asarray, plan)
     seen = {k: np.asarray(np.asarray([r[k] for r in rows], np.float32), np.float64) for k in FIELDS}
-    meas = verify.check_plans(seen, plan.coeffs)
-    tol = verify.VIOLATION_TOL["float32"]
+    meas = reference.check_plans(seen, plan.coeffs)
+    tol = reference.VIOLATION_TOL["float32"]
     assert np.all(np.isfinite(plan.coeffs)) and np.all(np.isfinite(plan.max_violation))
-    assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL["float32"])
+    assert np.all(meas["boundary_error"] <= reference.BOUNDARY_TOL["float32"])
     # + tiny: XLA:CPU flushes subnormal numbers to zero (a boundary acceleration of 1e-39).
     tiny = np.finfo(np.asarray(plan.peak_acceleration).dtype).tiny
     assert np.all(meas["peak_acceleration"] <= plan.peak_acceleration * (1 + tol) + tiny)

@@ -2,17 +2,15 @@
 scale, determinism.
 
 Every check of a plan here is independent of the planner's own arithmetic: limits, boundary
-conditions and peaks are measured by the float64 NumPy evaluator of bench/verify.py (dense grid
+conditions and peaks are measured by the float64 NumPy evaluator `reference.check_plans` (grid
 plus golden-section search, written from the model's definition), and least violations are
 compared with the dense-grid linear programme `jaxqpso.reference.sampled_lp` (HiGHS).
 
 Tolerances (the guarantee stated in README, "Guarantees"): a plan with feasible=True meets every
 limit up to a relative 1e-5 in float32 and 1e-9 in float64, and its boundary conditions hold to
-1e-5 (float32) and 1e-11 (float64) relative to the segment's scale (`verify.BOUNDARY_TOL`).
+1e-5 (float32) and 1e-11 (float64) relative to the segment's scale (`reference.BOUNDARY_TOL`).
 """
 
-import importlib.util
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -22,12 +20,6 @@ import pytest
 import jaxqpso
 from jaxqpso import SegmentProblem, plan_path, plan_segments, reference
 from jaxqpso._validate import InvalidInputError
-
-_spec = importlib.util.spec_from_file_location(
-    "verify", Path(__file__).resolve().parents[1] / "bench" / "verify.py"
-)
-verify = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(verify)
 
 FIELDS = reference.FIELDS
 # Table 1 of the paper (split of the row as in PAPER-NOTES.md), T = 6.
@@ -51,6 +43,13 @@ def problem_of(rows, dtype=jnp.float32):
     return SegmentProblem(*(jnp.asarray([r[k] for r in rows], dtype) for k in FIELDS))
 
 
+def _plan_chunk(fields, key, index_offset):
+    """One float32 chunk planned at the default settings, as NumPy arrays (bench/verify.py)."""
+    problems = SegmentProblem(*(jnp.asarray(fields[k], jnp.float32) for k in FIELDS))
+    plan = plan_segments(problems, key=key, index_offset=index_offset)
+    return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(plan))
+
+
 def host(plan):
     return jax.tree_util.tree_map(np.asarray, plan)
 
@@ -60,7 +59,7 @@ def measured(rows, plan, dtype):
     if not isinstance(rows, dict):
         rows = {k: np.array([r[k] for r in rows]) for k in FIELDS}
     seen = {k: np.asarray(np.asarray(rows[k], dtype), np.float64) for k in FIELDS}
-    return verify.check_plans(seen, np.asarray(plan.coeffs))
+    return reference.check_plans(seen, np.asarray(plan.coeffs))
 
 
 def assert_all_outputs_finite(plan):
@@ -189,7 +188,7 @@ def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free(exact_in_jit):
     np.testing.assert_allclose(plan.coeffs[[0, 7]], clean.coeffs[[0, 7]], rtol=1e-5, atol=1e-3)
     valid = plan._replace(coeffs=plan.coeffs[[0, 7]])
     meas = measured([rows[0], rows[7]], valid, np.float32)
-    assert np.all(meas["violation"] <= verify.VIOLATION_TOL["float32"])
+    assert np.all(meas["violation"] <= reference.VIOLATION_TOL["float32"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -223,7 +222,7 @@ def test_too_short_durations_give_the_least_violation(dtype, request):
     # The reported violation is an upper bound on the continuous-time one (dense check).
     meas = measured(rows, plan, dtype)
     assert np.all(1 + meas["violation"] <= (1 + plan.max_violation) * (1 + rtol))
-    assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL[dtype])
+    assert np.all(meas["boundary_error"] <= reference.BOUNDARY_TOL[dtype])
 
 
 # --------------------------------------------------------------------------------------------
@@ -289,8 +288,8 @@ def test_extreme_but_valid_values(dtype, request):
     assert plan.feasible[free].tolist() == expect[free].tolist(), [n for n, *_ in EXTREME]
     assert np.all(plan.max_violation[at_limit & expect] <= (1e-6 if dtype == "float64" else 1e-5))
     meas = measured(rows, plan, dtype)
-    assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL[dtype])
-    assert np.all(meas["violation"][plan.feasible] <= verify.VIOLATION_TOL[dtype])
+    assert np.all(meas["boundary_error"] <= reference.BOUNDARY_TOL[dtype])
+    assert np.all(meas["violation"][plan.feasible] <= reference.VIOLATION_TOL[dtype])
     # Infeasible cases: within 1 % above the least violation of the dense-grid LP.
     least = np.array([s.max_violation for s in lp])[~expect]
     assert np.all(plan.max_violation[~expect] >= least * (1 - 1e-5))
@@ -314,7 +313,7 @@ def test_boundary_state_within_the_validation_tolerance_is_planned(x64):
     assert not plan.feasible[0]
     assert 4e-7 <= plan.max_violation[0] <= 1e-6
     meas = measured([row], plan, "float64")
-    assert np.all(meas["boundary_error"] <= verify.BOUNDARY_TOL["float64"])
+    assert np.all(meas["boundary_error"] <= reference.BOUNDARY_TOL["float64"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -342,7 +341,7 @@ VERIFY_BOUNDARY_CASES = [
 def test_float32_boundary_conditions_hold_for_large_coefficients():
     """Plans whose Bernstein coefficients are hundreds of times amax (least-violation plans
     that nearly equioscillate, found by the 10^7 verification) meet their boundary conditions
-    to 1e-6 of the scale in float32, measured in float64 by bench/verify.py's checker (before
+    to 1e-6 of the scale in float32, measured in float64 by `reference.check_plans` (before
     the compensated correction, in this file's tile: 1.09e-5, 1.15e-5 and 1.23e-5)."""
     plan = host(plan_segments(problem_of(VERIFY_BOUNDARY_CASES), key=jax.random.key(5),
                               tile=TILE))  # fmt: skip
@@ -351,7 +350,7 @@ def test_float32_boundary_conditions_hold_for_large_coefficients():
     assert np.all(np.abs(plan.coeffs).max(axis=1) > 100 * amax)
     seen = {k: np.asarray(np.asarray([r[k] for r in VERIFY_BOUNDARY_CASES], np.float32),
                           np.float64) for k in FIELDS}  # fmt: skip
-    assert np.all(verify.check_plans(seen, plan.coeffs)["boundary_error"] <= 1e-6)
+    assert np.all(reference.check_plans(seen, plan.coeffs)["boundary_error"] <= 1e-6)
 
 
 def test_a_maximum_away_from_the_active_ones_is_priced():
@@ -388,11 +387,11 @@ def test_independent_checker_finds_violations_and_boundary_errors():
     # Bernstein coefficients of a quadratic c0 + c1 x + c2 x^2: c0, c0 + c1/2, c0 + c1 + c2.
     c0, c1, c2 = poly.coef
     bern = np.array([[c0, c0 + c1 / 2, c0 + c1 + c2]])
-    assert abs(verify.continuous_max_abs(bern)[0] - 1.0) <= 1e-12
+    assert abs(reference.continuous_max_abs(bern)[0] - 1.0) <= 1e-12
     rows = {k: np.array([TABLE1[k]] * 3) for k in FIELDS}
     lp = reference.hull_lp(TABLE1, 10, 4)  # feasible in continuous time (convex hulls)
     coeffs = np.stack([lp.coeffs] * 3)
-    peak = verify.continuous_max_abs(coeffs[:1])[0]
+    peak = reference.continuous_max_abs(coeffs[:1])[0]
     coeffs[1] *= (1 + 1e-4) * TABLE1["amax"] / peak  # max |a| now 1e-4 above amax
     plan = jaxqpso.SegmentPlan(
         coeffs=coeffs,
@@ -408,11 +407,11 @@ def test_independent_checker_finds_violations_and_boundary_errors():
         history=np.zeros((3, 1)),
         history_violation=np.zeros((3, 1)),
     )
-    v = verify.verdict(rows, plan, "float64")
+    v = reference.verdict(rows, plan, "float64")
     assert v["feasible_violating"] == 1 and v["failures"][0]["index"] == 1
     scale = max(abs(TABLE1["p0"]), abs(TABLE1["p1"]), TABLE1["amax"] * TABLE1["duration"] ** 2)
     rows["p1"][2] += 1e-4 * scale
-    v = verify.verdict(rows, plan._replace(coeffs=np.stack([lp.coeffs] * 3)), "float64")
+    v = reference.verdict(rows, plan._replace(coeffs=np.stack([lp.coeffs] * 3)), "float64")
     assert v["boundary_failures"] == 1 and v["feasible_violating"] == 0
 
 
@@ -428,9 +427,9 @@ def test_random_verification_at_scale():
     total = None
     feasible_long, count_long = 0, 0
     for c, offset in enumerate(range(0, CI_COUNT, CI_CHUNK)):
-        fields = verify.mixed_problems(1000 + c, CI_CHUNK)
-        plan = verify.plan_chunk(fields, key, offset, jnp.float32)
-        total = verify.merge(total, verify.verdict(fields, plan, "float32", offset))
+        fields = reference.mixed_problems(1000 + c, CI_CHUNK)
+        plan = _plan_chunk(fields, key, offset)
+        total = reference.merge_verdicts(total, reference.verdict(fields, plan, "float32", offset))
         from_ruckig = np.arange(CI_CHUNK) < CI_CHUNK // 2
         feasible_long += int(plan.feasible[from_ruckig].sum())
         count_long += int(from_ruckig.sum())
@@ -457,7 +456,7 @@ def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
     plans agree to rounding: tests/test_core.py.)"""
     if dtype == "float64":
         request.getfixturevalue("x64")
-    fields = verify.mixed_problems(7, 300)
+    fields = reference.mixed_problems(7, 300)
     problem = problem_of(fields, dtype)
     key = jax.random.key(11)
 
@@ -490,8 +489,8 @@ def test_max_abs_finds_the_larger_of_two_near_equal_peaks(x64):
     c = np.array([0.0, 165.2474096183488, 164.88447736266278, -121.42626787088187,
                   -123.79035928311328, 320.37731489579147, -268.47498019242835,
                   -146.95762007499798, 18.44207410945258])  # fmt: skip
-    dense = np.abs(verify._basis(8, np.linspace(0.0, 1.0, 200_001)) @ c).max()
-    golden = verify.continuous_max_abs(c[None, :])[0]
+    dense = np.abs(reference._basis(8, np.linspace(0.0, 1.0, 200_001)) @ c).max()
+    golden = reference.continuous_max_abs(c[None, :])[0]
     assert golden >= dense and abs(golden - 91.0972656) <= 1e-6
     got = float(jaxqpso._bernstein.max_abs(jnp.asarray(c[None, :]))[0])
     assert abs(got - golden) <= 1e-6 * golden
@@ -504,7 +503,7 @@ def test_verification_reference_polishes_several_grid_maxima():
     c = np.array([0.695996954761368, 29.632114687802773, 54.93896114488164, 19.598843604239875,
                   -4.668980609665821, -13.38864094629037, -57.87217677347152, -28.93611806225805,
                   0.0])  # fmt: skip
-    dense = np.abs(verify._basis(8, np.linspace(0.0, 1.0, 200_001)) @ c).max()
-    golden = verify.continuous_max_abs(c[None, :])[0]
+    dense = np.abs(reference._basis(8, np.linspace(0.0, 1.0, 200_001)) @ c).max()
+    golden = reference.continuous_max_abs(c[None, :])[0]
     assert golden >= dense and golden - dense <= 1e-9 * dense
-    assert verify.continuous_max_abs(c[None, :], candidates=1)[0] < dense * (1 - 1e-5)
+    assert reference.continuous_max_abs(c[None, :], candidates=1)[0] < dense * (1 - 1e-5)
