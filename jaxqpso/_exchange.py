@@ -923,7 +923,9 @@ def _finish(lay, prob, offsets, best: _State, settings, best_v=None) -> tuple:
     as violated, `best.x` is the result (not resolved): refining a basis whose rows come in
     near pairs at one maximum of |a| (a nearly singular basis) can move x far off in float32.
     Seen on one machine's float32 rounding: seed 9, problem 2, tile of 64, refined to a
-    violation of 0.12 from the round's 1.4e-4, and a peak 3.8 % above the optimum."""
+    violation of 0.12 from the round's 1.4e-4, and a peak 3.8 % above the optimum. The points
+    returned with it stay those of the refined basis or Newton's, so the implicit derivative
+    (`_exact`) of such a segment is that of the nearby active set, not exact."""
     tol = _tolerance(best.x.dtype)
     st = refine(lay, prob, best)
     pts = active_points(lay, prob, st, settings)
