@@ -760,12 +760,8 @@ def evaluate(problem: Any, coeffs: np.ndarray, t: np.ndarray):
     v0 = np.broadcast_to(pr["v0"], batch)[..., None]
     t = np.asarray(t, dtype=np.float64)
     tau = t / dur if t.ndim == 1 else np.broadcast_to(t, (*batch, t.shape[-1])) / dur
-    cum = np.concatenate([np.zeros((*batch, 1)), np.cumsum(coeffs, axis=-1)], axis=-1)
-    vel_c = v0 + dur / (n + 1) * cum  # (*batch, n+2)
-    pos_c = p0 + dur / (n + 2) * np.concatenate(
-        [np.zeros((*batch, 1)), np.cumsum(vel_c, axis=-1)], axis=-1
-    )
-    jerk_c = n * np.diff(coeffs, axis=-1) / dur
+    fields = dict(duration=dur[..., 0], p0=p0[..., 0], v0=v0[..., 0])
+    pos_c, vel_c, _, jerk_c = derived_coeffs(fields, coeffs)  # (*batch, n+3), (*batch, n+2), ...
 
     def bsum(c, m):
         return np.einsum("...tk,...k->...t", _basis(m, tau), c)
@@ -1127,7 +1123,9 @@ def mixed_problems(seed: int, count: int) -> dict[str, np.ndarray]:
 
 
 def derived_coeffs(fields: dict[str, np.ndarray], coeffs: np.ndarray):
-    """Bernstein coefficients of p, v, a and jerk in tau = t / T (Eq. 42-44), float64.
+    """Bernstein coefficients of p, v, a and jerk in tau = t / T (Eq. 42-44), float64, for
+    coefficients (*batch, n + 1) and fields p0, v0, duration of shape (*batch,); `evaluate`
+    and `check_plans` both use it.
 
     v = v0 + T int_0^tau a: the antiderivative of sum_k c_k B_k^n is
     sum_{j} (sum_{k<j} c_k / (n + 1)) B_j^{n+1}; jerk = (1/T) da/dtau, da/dtau has coefficients
@@ -1135,10 +1133,11 @@ def derived_coeffs(fields: dict[str, np.ndarray], coeffs: np.ndarray):
     """
     c = np.asarray(coeffs, np.float64)
     n = c.shape[-1] - 1
-    t = fields["duration"][:, None]
-    zero = np.zeros_like(c[:, :1])
-    vel = fields["v0"][:, None] + t / (n + 1) * np.concatenate([zero, np.cumsum(c, -1)], -1)
-    pos = fields["p0"][:, None] + t / (n + 2) * np.concatenate([zero, np.cumsum(vel, -1)], -1)
+    t = np.asarray(fields["duration"])[..., None]
+    zero = np.zeros_like(c[..., :1])
+    v0, p0 = (np.asarray(fields[k])[..., None] for k in ("v0", "p0"))
+    vel = v0 + t / (n + 1) * np.concatenate([zero, np.cumsum(c, -1)], -1)
+    pos = p0 + t / (n + 2) * np.concatenate([zero, np.cumsum(vel, -1)], -1)
     jerk = n * np.diff(c, axis=-1) / t
     return pos, vel, c, jerk
 
