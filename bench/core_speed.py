@@ -8,7 +8,8 @@ Each measurement runs in a fresh process (compile time and peak RSS are per proc
   its binding ~100x slower), in the same run;
 * first call in a fresh process on 10 segments (compile + run), at the default degree and at
   degree 12, with the process's peak RSS; the better of 2 processes;
-* one segment per call after warm-up (median of 50 calls); the best of 3 processes;
+* one segment per call after warm-up (median of 50 calls); the best of 3 processes; beside
+  it, in the same process and interleaved, the median of 50 calls in a tile of 8;
 * `jax.grad` of the summed certified peak over 1,000 plans (float64, solver="exact") against
   planning them (best of 3 each).
 
@@ -113,14 +114,22 @@ def task_latency():
     p = SegmentProblem(
         *(jnp.float32(v) for v in (0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 1.3, 2.0, 6.0, 60.0))
     )
-    jax.block_until_ready(plan_segments(p, key=jax.random.key(0)))
-    times = []
+    # The default tile, and a tile of 8 for comparison: their calls interleaved in one
+    # process, since this machine's speed drifts within minutes.
+    tiles = {"default": {}, "tile8": {"tile": 8}}
+    for kw in tiles.values():
+        jax.block_until_ready(plan_segments(p, key=jax.random.key(0), **kw))
+    times = {name: [] for name in tiles}
     for i in range(50):
         q = p._replace(p1=jnp.float32(1.0 + 1e-3 * i))
-        start = time.perf_counter()
-        jax.block_until_ready(plan_segments(q, key=jax.random.key(0)))
-        times.append(time.perf_counter() - start)
-    return {"one_segment_ms_median": 1e3 * float(np.median(times))}
+        for name, kw in tiles.items():
+            start = time.perf_counter()
+            jax.block_until_ready(plan_segments(q, key=jax.random.key(0), **kw))
+            times[name].append(time.perf_counter() - start)
+    return {
+        "one_segment_ms_median": 1e3 * float(np.median(times["default"])),
+        "one_segment_tile8_ms_median": 1e3 * float(np.median(times["tile8"])),
+    }
 
 
 def task_gradient(batch):
@@ -252,7 +261,9 @@ def main():
         lines.append(f"| degree {f['degree']} | {f['first_call_s']:.1f} | {f['peak_rss_gb']:.2f} |")
     lines += [
         "",
-        f"One segment per call: {res['latency']['one_segment_ms_median']:.2f} ms (median).",
+        f"One segment per call: {res['latency']['one_segment_ms_median']:.2f} ms (median; "
+        f"in a tile of 8, the same process: "
+        f"{res['latency']['one_segment_tile8_ms_median']:.2f} ms).",
         f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them.",
     ]
     if args.baseline:
