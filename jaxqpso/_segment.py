@@ -651,21 +651,23 @@ MAX_TILE = 512
 
 
 def default_tile(batch: int) -> int:
-    """Segments per compiled tile for a batch: 2, 8, 64 or 512, the smallest that holds it.
+    """Segments per compiled tile for a batch: 2 for one segment, else 8, 64 or 512, the
+    smallest that holds it.
 
-    Small batches are planned in one small tile (one segment costs one padded to 2, not a
+    Small batches are planned in one small tile (one segment costs one padded to 8, not a
     whole 512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
-    3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one or two segments
-    is mostly the fixed cost of the programme's loop trips, and a tile of 2 runs them about
-    30 % faster than one of 8 (float32, default settings, 2-core CPU, calls of the two
-    interleaved in one process, 300 each: medians 6.1 and 8.8 ms, `bench/core_speed.py`
-    times the default). Four sizes only, so a session that plans batches of many sizes
-    compiles at most four tile programmes per setting.
+    3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
+    the fixed cost of the programme's loop trips, which a tile of 2 (the smallest: a tile of 1
+    runs as 2, `_checked_tile`) runs about 30 % faster than one of 8 (`bench/core_speed.py`
+    times both). Four sizes only, so a session that plans batches of many sizes compiles at
+    most four tile programmes per setting.
 
-    >>> default_tile(1), default_tile(5), default_tile(100), default_tile(10_000)
+    >>> default_tile(1), default_tile(2), default_tile(100), default_tile(10_000)
     (2, 8, 512, 512)
     """
-    for tile in (2, 8, 64):
+    if batch <= 1:
+        return 2
+    for tile in (8, 64):
         if batch <= tile:
             return tile
     return MAX_TILE

@@ -231,8 +231,8 @@ def test_peak_jerk_objective_is_minimised_exactly(x64):
     plan is the default pipeline's (the swarm and the exact solver, float64, a tile of 8), the
     programme tests/test_segment.py plans its peak-jerk problems with."""
     p = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 5.0, 10.0, 100.0)
-    by_a = plan_segments(p, key=jax.random.key(0), solver="exact")
-    by_j = plan_segments(p, key=jax.random.key(0), objective="peak_jerk")
+    by_a = plan_segments(p, key=jax.random.key(0), solver="exact", tile=8)
+    by_j = plan_segments(p, key=jax.random.key(0), objective="peak_jerk", tile=8)
     assert bool(by_a.feasible) and bool(by_j.feasible)
     assert float(by_j.peak_jerk) <= float(by_a.peak_jerk) * (1 + 1e-6)
     assert float(by_a.peak_acceleration) <= float(by_j.peak_acceleration) * (1 + 1e-6)
@@ -454,12 +454,15 @@ def test_small_solve_against_numpy(x64):
 
 
 def test_single_segment_and_float32_float64_agree(request):
-    # float32 before float64 is enabled: the float32 tile programme of the other small exact
-    # plans here (with x64 enabled a float32 plan traces and compiles anew; that float32
-    # inputs keep their dtype then is tests/test_validate.py's).
+    # float32 before float64 is enabled, in a tile of 8: the float32 tile programme of the
+    # other small exact plans here (with x64 enabled a float32 plan traces and compiles anew;
+    # that float32 inputs keep their dtype then is tests/test_validate.py's). The float64
+    # segment plans in the default tile of one segment (2), as
+    # tests/test_segment.py::test_tie_break_lowers_the_peak_jerk_among_equal_peaks does.
     p = SegmentProblem(0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 1.2, 2.0, 6.0, 60.0)
     f32 = plan_segments(
-        SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0), solver="exact"
+        SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0), solver="exact",
+        tile=8,
     )
     request.getfixturevalue("x64")
     f64 = plan_segments(p, key=jax.random.key(0), solver="exact")
