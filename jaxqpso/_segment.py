@@ -658,9 +658,10 @@ def default_tile(batch: int) -> int:
     whole 512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
     3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
     the fixed cost of the programme's loop trips, which a tile of 2 (the smallest: a tile of 1
-    runs as 2, `_checked_tile`) runs about 30 % faster than one of 8 (`bench/core_speed.py`
-    times both). Four sizes only, so a session that plans batches of many sizes compiles at
-    most four tile programmes per setting.
+    runs as 2, `_checked_tile`) runs faster than one of 8 (`bench/results/core_speed.md`:
+    6.19 against 6.96 ms, float32, the best of 3 processes each). Two segments and more keep
+    the tile of 8, which the suite's tests share. Four sizes only, so a session that plans
+    batches of many sizes compiles at most four tile programmes per setting.
 
     >>> default_tile(1), default_tile(2), default_tile(100), default_tile(10_000)
     (2, 8, 512, 512)
