@@ -454,18 +454,18 @@ def test_small_solve_against_numpy(x64):
 
 
 def test_single_segment_and_float32_float64_agree(request):
-    # float32 before float64 is enabled, in a tile of 8: the float32 tile programme of the
-    # other small exact plans here (with x64 enabled a float32 plan traces and compiles anew;
-    # that float32 inputs keep their dtype then is tests/test_validate.py's). The float64
-    # segment plans in the default tile of one segment (2), as
-    # tests/test_segment.py::test_tie_break_lowers_the_peak_jerk_among_equal_peaks does.
+    # float32 before float64 is enabled: the float32 tile programme of the other small exact
+    # plans here (with x64 enabled a float32 plan traces and compiles anew; that float32
+    # inputs keep their dtype then is tests/test_validate.py's). Both in a tile of 8, the
+    # programmes the suite's other small exact plans share; a single segment's default tile
+    # (2) is planned by tests/test_segment.py::test_table1_reaches_the_boundary_acceleration.
     p = SegmentProblem(0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 1.2, 2.0, 6.0, 60.0)
     f32 = plan_segments(
         SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0), solver="exact",
         tile=8,
     )
     request.getfixturevalue("x64")
-    f64 = plan_segments(p, key=jax.random.key(0), solver="exact")
+    f64 = plan_segments(p, key=jax.random.key(0), solver="exact", tile=8)
     assert f64.coeffs.dtype == jnp.float64 and f32.coeffs.dtype == jnp.float32
     assert bool(f64.feasible) and bool(f32.feasible)
     np.testing.assert_allclose(

@@ -82,7 +82,9 @@ def test_boundary_conditions_hold_by_construction(x64):
 
 
 def test_table1_reaches_the_boundary_acceleration():
-    # T = 6: the optimum of max|a| is |a0| = 350 (PAPER-NOTES); the tie-break keeps it.
+    # T = 6: the optimum of max|a| is |a0| = 350 (PAPER-NOTES); the tie-break keeps it. A
+    # single segment at the defaults: the tile of 2 (`default_tile`), as in the docstring of
+    # `plan_segments`.
     table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 6.0, 800.0, 400.0, 200.0)
     plan = plan_segments(table1, key=jax.random.key(0))
     assert bool(plan.feasible)
@@ -97,7 +99,8 @@ def test_tie_break_lowers_the_peak_jerk_among_equal_peaks(x64):
     within 1e-6 relative above it (the finish accepts an objective 100 x 1e-11 relative above
     the exchange's, which over the weight 1e-5 allows about 1e-4; observed: 8e-8)."""
     table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 8.0, 800.0, 400.0, 200.0)
-    plan = plan_segments(table1, key=jax.random.key(0), solver="exact")
+    # A tile of 8: the float64 exact programme of the suite's other small plans.
+    plan = plan_segments(table1, key=jax.random.key(0), solver="exact", tile=8)
     assert bool(plan.feasible)
     assert abs(float(plan.peak_acceleration) - 350) < 0.05
     row = {k: float(v) for k, v in zip(SegmentProblem._fields, table1, strict=True)}
