@@ -654,8 +654,8 @@ def default_tile(batch: int) -> int:
     """Segments per compiled tile for a batch: 2 for one segment, else 8, 64 or 512, the
     smallest that holds it.
 
-    Small batches are planned in one small tile (one segment costs one padded to 8, not a
-    whole 512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
+    Small batches are planned in one small tile (five segments cost a tile of 8, not a whole
+    512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
     3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
     the fixed cost of the programme's loop trips, which a tile of 2 (the smallest: a tile of 1
     runs as 2, `_checked_tile`) runs faster than one of 8 (`bench/results/core_speed.md`:
