@@ -789,33 +789,31 @@ def dense_check(problem: Any, coeffs: np.ndarray, num_points: int = 10001) -> De
     peak = np.max(np.abs(a), axis=-1)
     vm = np.max(np.abs(v), axis=-1)
     jm = np.max(np.abs(j), axis=-1)
+    ends = (p[..., -1], v[..., -1], a[..., 0], a[..., -1])
+    viol, err = _violation_and_boundary_error(fields, vm, peak, jm, ends)
+    return DenseCheck(peak, vm, jm, viol, err)
+
+
+def _violation_and_boundary_error(fields, vm, am, jm, ends):
+    """The relative violation max(max|v| / vmax, max|a| / amax, max|jerk| / jmax, 1) - 1 and
+    the boundary error relative to the segment's scale, max(|p0|, |p1|, |v0| T, |v1| T,
+    amax T^2), of maxima (*batch,) and end values `ends` = (p(T), v(T), a(0), a(T));
+    `dense_check` and `check_plans` both use it."""
+    t = fields["duration"]
     viol = np.maximum.reduce(
-        [
-            vm / fields["vmax"] - 1.0,
-            peak / fields["amax"] - 1.0,
-            jm / fields["jmax"] - 1.0,
-            np.zeros(batch),
-        ]
-    )
-    t = dur
+        [vm / fields["vmax"] - 1.0, am / fields["amax"] - 1.0, jm / fields["jmax"] - 1.0,
+         np.zeros(np.shape(vm))]
+    )  # fmt: skip
     scale = np.maximum.reduce(
-        [
-            np.abs(fields["p0"]),
-            np.abs(fields["p1"]),
-            np.abs(fields["v0"]) * t,
-            np.abs(fields["v1"]) * t,
-            fields["amax"] * t**2,
-        ]
-    )
+        [np.abs(fields["p0"]), np.abs(fields["p1"]), np.abs(fields["v0"]) * t,
+         np.abs(fields["v1"]) * t, fields["amax"] * t**2]
+    )  # fmt: skip
+    p_end, v_end, a_start, a_end = ends
     err = np.maximum.reduce(
-        [
-            np.abs(p[..., -1] - fields["p1"]),
-            np.abs(v[..., -1] - fields["v1"]) * t,
-            np.abs(a[..., 0] - fields["a0"]) * t**2,
-            np.abs(a[..., -1] - fields["a1"]) * t**2,
-        ]
-    )
-    return DenseCheck(peak, vm, jm, viol, err / scale)
+        [np.abs(p_end - fields["p1"]), np.abs(v_end - fields["v1"]) * t,
+         np.abs(a_start - fields["a0"]) * t**2, np.abs(a_end - fields["a1"]) * t**2]
+    )  # fmt: skip
+    return viol, err / scale
 
 
 # --------------------------------------------------------------------------------------------
@@ -1197,26 +1195,12 @@ def check_plans(fields: dict[str, np.ndarray], coeffs: np.ndarray) -> dict[str, 
     f = {k: np.asarray(fields[k], np.float64) for k in FIELDS}
     pos, vel, acc, jerk = derived_coeffs(f, coeffs)
     vm, am, jm = (continuous_max_abs(x) for x in (vel, acc, jerk))
-    violation = np.maximum.reduce(
-        [vm / f["vmax"] - 1.0, am / f["amax"] - 1.0, jm / f["jmax"] - 1.0, np.zeros(len(vm))]
-    )
-    t = f["duration"]
     # End values of Bernstein polynomials are their last (first) coefficients.
-    err = np.maximum.reduce(
-        [
-            np.abs(pos[:, -1] - f["p1"]),
-            np.abs(vel[:, -1] - f["v1"]) * t,
-            np.abs(acc[:, 0] - f["a0"]) * t**2,
-            np.abs(acc[:, -1] - f["a1"]) * t**2,
-        ]
-    )
-    scale = np.maximum.reduce(
-        [np.abs(f["p0"]), np.abs(f["p1"]), np.abs(f["v0"]) * t, np.abs(f["v1"]) * t,
-         f["amax"] * t**2]
-    )  # fmt: skip
+    ends = (pos[:, -1], vel[:, -1], acc[:, 0], acc[:, -1])
+    violation, err = _violation_and_boundary_error(f, vm, am, jm, ends)
     return dict(
         max_velocity=vm, peak_acceleration=am, max_jerk=jm, violation=violation,
-        boundary_error=err / scale,
+        boundary_error=err,
     )  # fmt: skip
 
 
