@@ -43,13 +43,6 @@ def problem_of(rows, dtype=jnp.float32):
     return SegmentProblem(*(jnp.asarray([r[k] for r in rows], dtype) for k in FIELDS))
 
 
-def _plan_chunk(fields, key, index_offset):
-    """One float32 chunk planned at the default settings, as NumPy arrays (bench/verify.py)."""
-    problems = SegmentProblem(*(jnp.asarray(fields[k], jnp.float32) for k in FIELDS))
-    plan = plan_segments(problems, key=key, index_offset=index_offset)
-    return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(plan))
-
-
 def host(plan):
     return jax.tree_util.tree_map(np.asarray, plan)
 
@@ -428,7 +421,7 @@ def test_random_verification_at_scale():
     feasible_long, count_long = 0, 0
     for c, offset in enumerate(range(0, CI_COUNT, CI_CHUNK)):
         fields = reference.mixed_problems(1000 + c, CI_CHUNK)
-        plan = _plan_chunk(fields, key, offset)
+        plan = host(plan_segments(problem_of(fields), key=key, index_offset=offset))
         total = reference.merge_verdicts(total, reference.verdict(fields, plan, "float32", offset))
         from_ruckig = np.arange(CI_CHUNK) < CI_CHUNK // 2
         feasible_long += int(plan.feasible[from_ruckig].sum())
