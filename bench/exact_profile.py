@@ -88,7 +88,8 @@ def profile(width: int, trips: int) -> dict:
             new, upd = ex._plan(s, row, tol)
             return ex._apply(new, upd).x[0]
         if name == "finish":
-            return ex._finish(lay, prob, offsets, s, settings)[1]
+            # The best round's own violation, unknown here: inf keeps the refined or Newton x.
+            return ex._finish(lay, prob, offsets, s, settings, jnp.full_like(s.x[0], jnp.inf))[1]
         pts = ex.active_points(lay, prob, s, settings)
         if name == "Newton steps":
             return ex.newton_finish(lay, prob, s, settings, pts)[0][0]

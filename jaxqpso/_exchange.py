@@ -909,7 +909,7 @@ def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float,
     return jax.lax.while_loop(more, exchange_round, carry)
 
 
-def _finish(lay, prob, offsets, best: _State, settings, best_v=None) -> tuple:
+def _finish(lay, prob, offsets, best: _State, settings, best_v) -> tuple:
     """The solution from an exchange's best state: refined, Newton-finished where that is no
     worse (`newton_finish`). Returns (x, violation, points, basis rows, resolved): `resolved`
     marks the segments whose x meets every row to within 10 x the tolerance and either has
@@ -952,13 +952,11 @@ def _finish(lay, prob, offsets, best: _State, settings, best_v=None) -> tuple:
         viol = jnp.where(take, viol_n, viol)
         pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), pts_n, pts)
     met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
-    fam, tau, sgn = st.fam, st.tau, st.sgn
-    if best_v is not None:
-        back = ~met & (best_v < 0.25 * viol)
-        x = jnp.where(back, best.x, x)
-        viol = jnp.where(back, best_v, viol)
-        fam, tau = jnp.where(back, best.fam, fam), jnp.where(back, best.tau, tau)
-        sgn = jnp.where(back, best.sgn, sgn)
+    back = ~met & (best_v < 0.25 * viol)
+    x = jnp.where(back, best.x, x)
+    viol = jnp.where(back, best_v, viol)
+    fam, tau, sgn = (jnp.where(back, b, a) for a, b in
+                     ((st.fam, best.fam), (st.tau, best.tau), (st.sgn, best.sgn)))  # fmt: skip
     # Optimal: x meets every row and either its points' multipliers are nonnegative (the sign
     # condition of the KKT conditions at Newton's point, whose stationarity is what its steps
     # converge to and is not checked; the exchange's own multipliers are always nonnegative)
