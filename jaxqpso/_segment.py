@@ -660,7 +660,8 @@ def default_tile(batch: int) -> int:
     the fixed cost of the programme's loop trips, which a tile of 2 (the smallest: a tile of 1
     runs as 2, `_checked_tile`) runs faster than one of 8 (`bench/results/core_speed.md`:
     6.19 against 6.96 ms, float32, the best of 3 processes each). Two segments and more keep
-    the tile of 8, which the suite's tests share. Four sizes only, so a session that plans
+    the tile of 8 (two segments in a tile of 2 were not timed), so that batches of 2-8 share
+    one programme. Four sizes only, so a session that plans
     batches of many sizes compiles at most four tile programmes per setting.
 
     >>> default_tile(1), default_tile(2), default_tile(100), default_tile(10_000)
