@@ -8,8 +8,9 @@ Each measurement runs in a fresh process (compile time and peak RSS are per proc
   its binding ~100x slower), in the same run;
 * first call in a fresh process on 10 segments (compile + run), at the default degree and at
   degree 12, with the process's peak RSS; the better of 2 processes;
-* one segment per call after warm-up (median of 50 calls); the best of 3 processes; beside
-  it, in the same process and interleaved, the median of 50 calls in a tile of 8;
+* one segment per call after warm-up (median of 50 calls, the key made once like the
+  problem); the best of 3 processes; beside it, in the same process and interleaved, the
+  median of 50 calls that make a fresh key each, and of 50 calls in a tile of 8;
 * `jax.grad` of the summed certified peak over 1,000 plans (float64, solver="exact") against
   planning them (best of 3 each).
 
@@ -114,20 +115,28 @@ def task_latency():
     p = SegmentProblem(
         *(jnp.float32(v) for v in (0.0, 0.2, 0.0, 1.0, 0.0, 0.0, 1.3, 2.0, 6.0, 60.0))
     )
-    # The default tile, and a tile of 8 for comparison: their calls interleaved in one
-    # process, since this machine's speed drifts within minutes.
-    tiles = {"default": {}, "tile8": {"tile": 8}}
-    for kw in tiles.values():
-        jax.block_until_ready(plan_segments(p, key=jax.random.key(0), **kw))
-    times = {name: [] for name in tiles}
+    # The key is an input like the problem, made once: `jax.random.key(0)` in every call
+    # adds its own dispatch and, measured in the same process, the "fresh_key" figure. The
+    # default tile, and a tile of 8 for comparison: their calls interleaved in one process,
+    # since this machine's speed drifts within minutes.
+    key = jax.random.key(0)
+    calls = {
+        "default": lambda q: plan_segments(q, key=key),
+        "fresh_key": lambda q: plan_segments(q, key=jax.random.key(0)),
+        "tile8": lambda q: plan_segments(q, key=key, tile=8),
+    }
+    for call in calls.values():
+        jax.block_until_ready(call(p))
+    times = {name: [] for name in calls}
     for i in range(50):
         q = p._replace(p1=jnp.float32(1.0 + 1e-3 * i))
-        for name, kw in tiles.items():
+        for name, call in calls.items():
             start = time.perf_counter()
-            jax.block_until_ready(plan_segments(q, key=jax.random.key(0), **kw))
+            jax.block_until_ready(call(q))
             times[name].append(time.perf_counter() - start)
     return {
         "one_segment_ms_median": 1e3 * float(np.median(times["default"])),
+        "one_segment_fresh_key_ms_median": 1e3 * float(np.median(times["fresh_key"])),
         "one_segment_tile8_ms_median": 1e3 * float(np.median(times["tile8"])),
     }
 
@@ -262,7 +271,8 @@ def main():
     lines += [
         "",
         f"One segment per call: {res['latency']['one_segment_ms_median']:.2f} ms (median; "
-        f"in a tile of 8, the same process: "
+        f"the same process, with a fresh key per call: "
+        f"{res['latency']['one_segment_fresh_key_ms_median']:.2f} ms, in a tile of 8: "
         f"{res['latency']['one_segment_tile8_ms_median']:.2f} ms).",
         f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them.",
     ]

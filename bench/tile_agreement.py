@@ -8,6 +8,9 @@ certified peaks of rows feasible in both (relative difference), the coefficients
 their largest), and false claims under a dense check (10,001 points, 1e-5 relative float32,
 1e-9 float64) in either tiling.
 
+Writes results/tile_agreement.{json,md} for tiles 8 and 64, results/tile_agreement_A_B.* for
+other tiles A, B (a tile of 1 is what one segment per call plans in).
+
 Usage: python bench/tile_agreement.py [--seed 9] [--count 1000] [--tiles 8,64]
 """
 
@@ -81,7 +84,8 @@ def main():
         }
         print(name, json.dumps(out["rows"][name]), flush=True)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "tile_agreement.json").write_text(json.dumps(out, indent=2) + "\n")
+    stem = "tile_agreement" if (t1, t2) == (8, 64) else f"tile_agreement_{t1}_{t2}"
+    (RESULTS / f"{stem}.json").write_text(json.dumps(out, indent=2) + "\n")
     lines = [f"`{out['command']}`, jax {out['jax']}, {out['machine']} ({out['cpu_count']} "
              f"cores), {out['problems']}, solver=exact, tiles {t1} and {t2}.", "",
              "| dtype | verdicts differ | their larger violation | peak rel. diff max | p99 | "
@@ -93,7 +97,7 @@ def main():
                      f"{r['peak_rel_diff_max']:.2g} | {r['peak_rel_diff_p99']:.2g} | "
                      f"{r['rows_with_peak_rel_diff_over_5e-3']} | {r['coeff_rel_diff_max']:.2g} | "
                      f"{r['false_claims']} |")  # fmt: skip
-    (RESULTS / "tile_agreement.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

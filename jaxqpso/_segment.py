@@ -651,24 +651,24 @@ MAX_TILE = 512
 
 
 def default_tile(batch: int) -> int:
-    """Segments per compiled tile for a batch: 2 for one segment, else 8, 64 or 512, the
+    """Segments per compiled tile for a batch: 1 for one segment, else 8, 64 or 512, the
     smallest that holds it.
 
     Small batches are planned in one small tile (five segments cost a tile of 8, not a whole
     512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
     3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
-    the fixed cost of the programme's loop trips, which a tile of 2 (the smallest: a tile of 1
-    runs as 2, `_checked_tile`) runs faster than one of 8 (`bench/results/core_speed.md`:
-    6.19 against 6.96 ms, float32, the best of 3 processes each). Two segments and more keep
-    the tile of 8 (two segments in a tile of 2 were not timed), so that batches of 2-8 share
-    one programme. Four sizes only, so a session that plans
-    batches of many sizes compiles at most four tile programmes per setting.
+    the fixed cost of the programme's loop trips, and a programme of one row runs them faster
+    than one of two rows (XLA drops the batch axis of size 1): 3.3 against 4.7 ms for the exact
+    tile programme alone, float32, interleaved in one process (README, "Throughput"). Two
+    segments and more keep the tile of 8, so that batches of 2-8 share one programme. Four
+    sizes only, so a session that plans batches of many sizes compiles at most four tile
+    programmes per setting.
 
     >>> default_tile(1), default_tile(2), default_tile(100), default_tile(10_000)
-    (2, 8, 512, 512)
+    (1, 8, 512, 512)
     """
     if batch <= 1:
-        return 2
+        return 1
     for tile in (8, 64):
         if batch <= tile:
             return tile
@@ -883,16 +883,15 @@ def _boundary_jerk_data(boundary_jerk, problems: SegmentProblem, check: bool) ->
 
 
 def _checked_tile(tile) -> int:
-    """A valid `tile` argument as the tile size planned: an integer >= 1, and 1 runs as 2.
+    """A valid `tile` argument: an integer >= 1.
 
-    With every batch axis of size 1, XLA:CPU (jaxlib 0.10) once exhausted memory compiling the
-    swarm fitness of that time, unrolled per hull row, and the process was killed. The fitness
-    is no longer unrolled; tile 1 still runs as 2, which gives the same plans
-    (tests/test_segment.py::test_tile_one_runs_as_tile_two), and whether tile 1 itself would
-    compile now is not tested."""
+    A tile of 1 once exhausted XLA:CPU's memory (jaxlib 0.10, the swarm fitness of that time,
+    unrolled per hull row) and then ran as a tile of 2. Nothing is unrolled per row now: a
+    tile of 1 compiles in 0.9-1.0 GB peak RSS for the swarm+exact, exact, float64, degree-12,
+    peak-jerk and boundary-jerk programmes, 0.3 GB for the swarm's (a one-off check)."""
     if not (isinstance(tile, int) and tile >= 1):
         raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
-    return max(tile, 2)
+    return tile
 
 
 def plan_flat(

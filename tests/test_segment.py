@@ -83,7 +83,7 @@ def test_boundary_conditions_hold_by_construction(x64):
 
 def test_table1_reaches_the_boundary_acceleration():
     # T = 6: the optimum of max|a| is |a0| = 350 (PAPER-NOTES); the tie-break keeps it. A
-    # single segment at the defaults: the tile of 2 (`default_tile`), as in the docstring of
+    # single segment at the defaults: the tile of 1 (`default_tile`), as in the docstring of
     # `plan_segments`.
     table1 = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 6.0, 800.0, 400.0, 200.0)
     plan = plan_segments(table1, key=jax.random.key(0))
@@ -240,10 +240,25 @@ def test_degree_three_is_the_quintic(x64):
     assert plan.history.shape == (2, 4)
 
 
-def test_tile_one_runs_as_tile_two():
-    """tile=1 (once killed XLA:CPU's compiler) gives the plans of tile=2, bit for bit."""
-    p = SegmentProblem(100.0, 300.0, -350.0, -800.0, -50.0, 0.0, 6.0, 800.0, 400.0, 200.0)
-    kw = dict(key=jax.random.key(0), solver="swarm", num_iters=5)
-    one, two = plan_segments(p, tile=1, **kw), plan_segments(p, tile=2, **kw)
-    np.testing.assert_array_equal(one.coeffs, two.coeffs)
-    assert np.all(np.isfinite(np.asarray(one.coeffs)))
+def test_a_single_segment_plans_in_a_tile_of_one_like_a_tile_of_eight():
+    """One segment per call plans in a tile of 1 (`default_tile`), another programme than the
+    tile of 8 that plans the same rows in a batch: two float32 runs of the same solver. Each
+    plan the tile of 1 claims feasible is (dense check, 10,001 points, 1e-5 relative), the
+    verdicts agree except on at most one of 8 rows, and where both are feasible the certified
+    peaks agree to 5e-3 relative, the bound tests/test_core.py states across tile sizes."""
+    ps, _ = _problem_set()
+    rows = {f: ps[f][:8] for f in reference.FIELDS}
+    prob = _as_problem(rows, jnp.float32)
+    # The tile of 8 at the defaults: test_same_key_same_plan_and_batch_independence's programme.
+    eight = plan_segments(prob, key=jax.random.key(5), tile=8)
+    one = [plan_segments(SegmentProblem(*(f[i] for f in prob)), key=jax.random.key(5),
+                         index_offset=i) for i in range(8)]  # fmt: skip
+    coeffs = np.stack([np.asarray(p.coeffs) for p in one])
+    feasible = np.array([bool(p.feasible) for p in one])
+    peak = np.array([float(p.peak_acceleration) for p in one])
+    chk = reference.dense_check(rows, coeffs.astype(np.float64))
+    assert np.all(chk.max_violation[feasible] <= 1e-5), chk.max_violation[feasible].max()
+    assert np.sum(feasible != np.asarray(eight.feasible)) <= 1
+    both = feasible & np.asarray(eight.feasible)
+    assert both.sum() >= 6  # the checks above are not vacuous
+    np.testing.assert_allclose(peak[both], np.asarray(eight.peak_acceleration)[both], rtol=5e-3)
