@@ -658,8 +658,8 @@ def default_tile(batch: int) -> int:
     512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
     3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
     the fixed cost of the programme's loop trips, and a programme of one row runs them faster
-    than one of two rows (XLA drops the batch axis of size 1): 3.3 against 4.7 ms for the exact
-    tile programme alone, float32, interleaved in one process (README, "Throughput"). Two
+    than one of two rows (XLA drops the batch axis of size 1): 3.41 against 5.25 ms per call
+    in a tile of 2, float32, 2-core CPU (`bench/results/core_speed.md`). Two
     segments and more keep the tile of 8, so that batches of 2-8 share one programme. Four
     sizes only, so a session that plans batches of many sizes compiles at most four tile
     programmes per setting.
