@@ -23,7 +23,7 @@ trajectory, duration 1.0-3.0 x ruckig's time-optimal one), half from
 moves, durations from far too short to long, scales 1e-3..1e3), so both feasible and
 infeasible claims are exercised.
 
-Usage: python bench/verify.py [--count 10000000] [--chunk 100000] [--seed 0] [--x64]
+Usage: python bench/verify.py [--count 10000000] [--chunk 100000] [--seed 0] [--x64] [--tile N]
 Writes bench/results/verify_<dtype>.json with counts, the largest measured violation among
 claimed-feasible plans, the largest boundary error, the failures (at most 20 reproducers) and
 the run's timing (planning and checking separately).
@@ -62,15 +62,16 @@ def _results() -> Path:
     return Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 
 
-def plan_chunk(fields: dict[str, np.ndarray], key, index_offset: int, dtype):
-    """Plan one chunk at the default settings; returns the plan as NumPy arrays."""
+def plan_chunk(fields: dict[str, np.ndarray], key, index_offset: int, dtype, tile=None):
+    """Plan one chunk at the default settings (`tile`: None, the default tile of the chunk);
+    returns the plan as NumPy arrays."""
     import jax
     import jax.numpy as jnp
 
     from jaxqpso import SegmentProblem, plan_segments
 
     problems = SegmentProblem(*(jnp.asarray(fields[k], dtype) for k in FIELDS))
-    plan = plan_segments(problems, key=key, index_offset=index_offset)
+    plan = plan_segments(problems, key=key, index_offset=index_offset, tile=tile)
     return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(plan))
 
 
@@ -87,7 +88,8 @@ def write(total, args, dtype_name, compile_s, plan_s, check_s, gen_s, start, com
         dtype=dtype_name,
         seed=args.seed,
         chunk=args.chunk,
-        settings="plan_segments defaults",
+        settings="plan_segments defaults" + (f", tile={args.tile}" if args.tile else ""),
+        tile=args.tile,
         violation_tolerance=VIOLATION_TOL[dtype_name],
         boundary_tolerance=BOUNDARY_TOL[dtype_name],
         seconds_first_chunk_with_compile=compile_s,
@@ -117,6 +119,13 @@ def main(argv=None):
     parser.add_argument("--x64", action="store_true", help="plan in float64")
     parser.add_argument("--out", default=None, help="result file (default bench/results/...)")
     parser.add_argument(
+        "--tile",
+        type=int,
+        default=None,
+        help="segments per tile (default: the chunk's default tile; 1 is the programme of a "
+        "single-segment call, run once per segment)",
+    )
+    parser.add_argument(
         "--resume",
         action="store_true",
         help="continue a stopped run from its result file (same seed, chunk and dtype)",
@@ -137,13 +146,16 @@ def main(argv=None):
     default = _results() / f"verify_{dtype_name}.json"
     if args.resume and (Path(args.out) if args.out else default).exists():
         total = json.loads((Path(args.out) if args.out else default).read_text())
-        same = (total["seed"], total["chunk"], total["dtype"]) == (
+        same = (total["seed"], total["chunk"], total["dtype"], total.get("tile")) == (
             args.seed,
             args.chunk,
             dtype_name,
+            args.tile,
         )
         if not same or total["count"] % args.chunk:
-            raise SystemExit("--resume: the result file is of another run (seed, chunk or dtype)")
+            raise SystemExit(
+                "--resume: the result file is of another run (seed, chunk, dtype or tile)"
+            )
         first = total["count"]
         # A resumed run compiles again: that time counts as planning of its first chunk.
         plan_s = total["seconds_planning_other_chunks"]
@@ -158,7 +170,7 @@ def main(argv=None):
         # Each chunk has its own problem seed; the plan key is shared, with index_offset.
         fields = mixed_problems(args.seed * 1_000_003 + c, args.chunk)
         t1 = time.perf_counter()
-        plan = plan_chunk(fields, key, offset, dtype_name)  # full chunk: one compiled shape
+        plan = plan_chunk(fields, key, offset, dtype_name, args.tile)  # one compiled shape
         t2 = time.perf_counter()
         fields = {k: v[:size] for k, v in fields.items()}
         plan = type(plan)(*(x[:size] for x in plan))

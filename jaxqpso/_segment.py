@@ -539,9 +539,27 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
             done = list(pool.map(run, starts))
         parts += [call(*tile_args(s)) if r is None else r
                   for s, r in zip(starts, done, strict=True)]  # fmt: skip
-    if len(parts) == 1:
-        return parts[0]
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)
+    return _join_rows(parts)
+
+
+_JOIN_GROUP = 64
+
+
+def _join_rows(parts: list):
+    """Pytrees of arrays with leading row axes (the tiles' plans), joined along the rows.
+
+    In groups of `_JOIN_GROUP`, then the groups: XLA:CPU compiles one concatenation of many
+    operands in a time that grows faster than their count (1,250 operands 3.1 s, 2,500 15 s,
+    per field, a check run), so a batch of many small tiles (10,000 segments at `tile=1`,
+    100,000 at `tile=8`) spent minutes joining its plans. Concatenation is exact: the same
+    arrays as one call, and groups of equal size share one compiled programme.
+    """
+    def join(group):
+        return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *group)
+
+    while len(parts) > 1:
+        parts = [join(parts[i : i + _JOIN_GROUP]) for i in range(0, len(parts), _JOIN_GROUP)]
+    return parts[0]
 
 
 def padded_size(batch: int, tile: int) -> int:
@@ -658,7 +676,8 @@ def default_tile(batch: int) -> int:
     512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
     3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
     the fixed cost of the programme's loop trips, and a programme of one row runs them faster
-    than one of two rows (XLA drops the batch axis of size 1): 3.41 against 5.25 ms per call
+    than one of two rows (likely as XLA can drop a batch axis of size 1; not examined
+    further): 3.41 against 5.25 ms per call
     in a tile of 2, float32, 2-core CPU (`bench/results/core_speed.md`). Two
     segments and more keep the tile of 8, so that batches of 2-8 share one programme. Four
     sizes only, so a session that plans batches of many sizes compiles at most four tile
@@ -887,8 +906,9 @@ def _checked_tile(tile) -> int:
 
     A tile of 1 once exhausted XLA:CPU's memory (jaxlib 0.10, the swarm fitness of that time,
     unrolled per hull row) and then ran as a tile of 2. Nothing is unrolled per row now: a
-    tile of 1 compiles in 0.9-1.0 GB peak RSS for the swarm+exact, exact, float64, degree-12,
-    peak-jerk and boundary-jerk programmes, 0.3 GB for the swarm's (a one-off check)."""
+    tile of 1 compiled in 0.88-1.02 GB peak RSS for the swarm+exact, exact, float64,
+    degree-12, peak-jerk and boundary-jerk programmes and in 0.3 GB for the swarm's (a one-off
+    check, one process each)."""
     if not (isinstance(tile, int) and tile >= 1):
         raise ValueError(f"tile must be an integer >= 1, got {tile!r}")
     return tile

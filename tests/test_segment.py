@@ -262,3 +262,24 @@ def test_a_single_segment_plans_in_a_tile_of_one_like_a_tile_of_eight():
     both = feasible & np.asarray(eight.feasible)
     assert both.sum() >= 6  # the checks above are not vacuous
     np.testing.assert_allclose(peak[both], np.asarray(eight.peak_acceleration)[both], rtol=5e-3)
+
+
+def test_many_tiles_join_into_the_rows_of_one_concatenation():
+    """A batch of many tiles joins its plans in groups (`_segment._join_rows`): 150 parts (more
+    than two groups of 64, the last one short) give the rows of one NumPy concatenation, in
+    order, for every field of the pytree."""
+    from jaxqpso._segment import _JOIN_GROUP, _join_rows
+
+    rng = np.random.default_rng(0)
+    parts = [(jnp.asarray(rng.normal(size=(2, 3)), jnp.float32),
+              {"f": jnp.asarray(rng.integers(0, 9, size=(2,)), jnp.int32)})
+             for _ in range(150)]  # fmt: skip
+    assert len(parts) > 2 * _JOIN_GROUP
+    joined = _join_rows(parts)
+    np.testing.assert_array_equal(
+        np.asarray(joined[0]), np.concatenate([np.asarray(p[0]) for p in parts])
+    )
+    np.testing.assert_array_equal(
+        np.asarray(joined[1]["f"]), np.concatenate([np.asarray(p[1]["f"]) for p in parts])
+    )
+    assert _join_rows(parts[:1]) is parts[0]
