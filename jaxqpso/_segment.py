@@ -677,11 +677,11 @@ def default_tile(batch: int) -> int:
     3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
     the fixed cost of the programme's loop trips, and a programme of one row runs them faster
     than one of two rows (likely as XLA can drop a batch axis of size 1; not examined
-    further): 3.41 against 5.25 ms per call
-    in a tile of 2, float32, 2-core CPU (`bench/results/core_speed.md`). Two
-    segments and more keep the tile of 8, so that batches of 2-8 share one programme. Four
-    sizes only, so a session that plans batches of many sizes compiles at most four tile
-    programmes per setting.
+    further): 3.41 against 5.25 ms per call in a tile of 2, float32, 2-core CPU
+    (`bench/results/core_speed.md`). Two segments and more keep the tile of 8, so that
+    batches of 2-8 share one programme (two segments as two tiles of 1 in two threads took
+    9.0 against 6.4 ms, a check run). Four sizes only, so a session that plans batches of
+    many sizes compiles at most four tile programmes per setting.
 
     >>> default_tile(1), default_tile(2), default_tile(100), default_tile(10_000)
     (1, 8, 512, 512)
