@@ -550,9 +550,10 @@ def _join_rows(parts: list):
 
     In groups of `_JOIN_GROUP`, then the groups: XLA:CPU compiles one concatenation of many
     operands in a time that grows faster than their count (1,250 operands 3.1 s, 2,500 15 s,
-    per field, a check run), so a batch of many small tiles (10,000 segments at `tile=1`,
-    100,000 at `tile=8`) spent minutes joining its plans. Concatenation is exact: the same
-    arrays as one call, and groups of equal size share one compiled programme.
+    per field, a check run). 20,000 segments at `tile=8` spent 33 s of a 65.5 s first call
+    there, and 10,000 at `tile=1` were still compiling it after four minutes (check runs).
+    Concatenation is exact: the same arrays as one call, and groups of equal size share one
+    compiled programme.
     """
     def join(group):
         return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *group)

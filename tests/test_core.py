@@ -301,11 +301,12 @@ def test_plans_under_vmap_and_scan_match_the_batch():
     ps = reference.random_problems(8, 6)
     p = _problem(ps, jnp.float32)
     # Tile 8: the direct call is the programme of the other small float32 exact plans here.
-    kw = dict(key=jax.random.key(0), solver="exact", check=False, tile=8)
-    direct = plan_segments(p, **kw)
+    kw = dict(key=jax.random.key(0), solver="exact", check=False)
+    direct = plan_segments(p, tile=8, **kw)
     stacked = jax.tree_util.tree_map(lambda x: x.reshape(3, 2), p)
     # Both transforms in one programme (one compile): a scan over the 3 rows of `stacked`
-    # whose body vmaps the planner over a row's 2 problems (each a problem of batch shape ()).
+    # whose body vmaps the planner over a row's 2 problems, each a problem of batch shape ()
+    # at its default tile, 1 (`default_tile`): what a caller who vmaps single segments gets.
     _, scanned = jax.lax.scan(
         lambda c, q: (c, jax.vmap(lambda r: plan_segments(r, **kw))(q)), 0, stacked
     )
@@ -458,7 +459,7 @@ def test_single_segment_and_float32_float64_agree(request):
     # plans here (with x64 enabled a float32 plan traces and compiles anew; that float32
     # inputs keep their dtype then is tests/test_validate.py's). Both in a tile of 8, the
     # programmes the suite's other small exact plans share; a single segment's default tile
-    # (2) is planned by tests/test_segment.py::test_table1_reaches_the_boundary_acceleration.
+    # (1) is planned by tests/test_segment.py::test_table1_reaches_the_boundary_acceleration.
     p = SegmentProblem(0.0, 0.5, 0.0, 1.0, 0.0, 0.0, 1.2, 2.0, 6.0, 60.0)
     f32 = plan_segments(
         SegmentProblem(*(jnp.float32(x) for x in p)), key=jax.random.key(0), solver="exact",
