@@ -104,7 +104,9 @@ def _plans(durations, key, dtype):
     out = {}
     for name, kwargs in variants.items():
         try:
-            plan = plan_segments(problems, key=key, num_iters=NUM_ITERS, **kwargs)
+            plan = plan_segments(
+                problems, key=key, num_particles=16, num_iters=NUM_ITERS, **kwargs
+            )
         except ValueError as err:  # recorded, so that the JSON says what the planner did
             out[name] = {"error": f"{type(err).__name__}: {err}"}
             continue
@@ -233,8 +235,8 @@ def run(key_seed: int = 0, float32: bool = False) -> dict:
             "degree": DEGREE,
             "compare_degrees": list(COMPARE_DEGREES),
             "subdivisions": SUBDIVISIONS,
-            "planner": f"plan_segments defaults (16 particles, iqpso, num_iters={NUM_ITERS}, "
-            "tie_break 1e-4, refine on)",
+            "planner": f"plan_segments (16 particles, iqpso, num_iters={NUM_ITERS}, other "
+            "settings default)",
             "sampled_lp_samples": NUM_SAMPLES,
             "continuous_intervals": NUM_INTERVALS,
             "dense_points": DENSE_POINTS,

@@ -29,6 +29,7 @@ from jaxqpso._retime import RetimedPath, retime_path
 from jaxqpso._segment import (
     SegmentPlan,
     default_num_iters,
+    default_num_particles,
     default_solver,
     default_tile,
     plan_segments,
@@ -74,6 +75,7 @@ __all__ = [
     "check_segment_problem",
     "cubic_spline",
     "default_num_iters",
+    "default_num_particles",
     "default_solver",
     "default_tile",
     "deb_better",

@@ -646,7 +646,15 @@ def _is_peak(objective) -> bool:
     return not callable(objective) and objective in PEAK_OBJECTIVES
 
 
-SWARM_ITERS_WITH_EXACT = 8  # the swarm's budget beside the exact solver (README, "Solvers")
+# The swarm's budget beside the exact solver, particles x iterations (README, "Solvers";
+# bench/results/swarm_budget.md). Its plan is a second candidate, kept for ~3 % of mixed
+# problems, and which plans it adds did not change with the budget from 2 x 1 to 16 x 8: they
+# come from its first particle, at z = 0. What the budget costs does: 16 x 8 made the default
+# 1.5x slower than the exact mode, the smallest budgets cost about the certificate of the
+# second plan. 8 particles is the smallest power-of-two swarm in which IQPSO's selection
+# (Eq. 32-33) moves a particle (round(0.1 P) >= 1); one iteration keeps one step of it.
+SWARM_PARTICLES_WITH_EXACT = 8
+SWARM_ITERS_WITH_EXACT = 1
 
 
 def default_num_iters(
@@ -656,14 +664,30 @@ def default_num_iters(
 
     Beside the exact solver (solver="swarm+exact") the swarm is the paper's pipeline kept as a
     second candidate, and the exact plan does not start from it (a dual method starts from a
-    dual-feasible basis): on the seeded sets the exact plan is the one chosen for every
-    feasible problem, so the swarm gets a small budget, 8 iterations. Alone it gets 50.
+    dual-feasible basis). Which plans the swarm adds did not change with its budget (2 x 1 to
+    16 x 8, bench/swarm_budget.py), what it costs did, so it gets a small one: 8 particles x 1
+    iteration. Alone it gets 16 x 50.
 
     >>> default_num_iters(), default_num_iters("jerk_squared"), default_num_iters(solver="exact")
-    (8, 50, 0)
+    (1, 50, 0)
     """
     solver = default_solver(objective) if solver is None else solver
     return {"swarm+exact": SWARM_ITERS_WITH_EXACT, "exact": 0, "swarm": 50}[solver]
+
+
+def default_num_particles(
+    objective: str | Callable = "peak_acceleration", solver: str | None = None
+) -> int:
+    """The swarm size `plan_segments` uses when `num_particles` is None: 8 beside the exact
+    solver, 16 alone (`default_num_iters`); the exact solver alone has no swarm (0).
+
+    >>> default_num_particles(), default_num_particles("jerk_squared")
+    (8, 16)
+    >>> default_num_particles(solver="exact")
+    0
+    """
+    solver = default_solver(objective) if solver is None else solver
+    return {"swarm+exact": SWARM_PARTICLES_WITH_EXACT, "exact": 0, "swarm": 16}[solver]
 
 
 MAX_TILE = 512
@@ -702,7 +726,7 @@ def plan_segments(
     degree: int = DEFAULT_DEGREE,
     objective: str | Callable = "peak_acceleration",
     solver: str | None = None,
-    num_particles: int = 16,
+    num_particles: int | None = None,
     num_iters: int | None = None,
     subdivisions: int = 4,
     method: str = "iqpso",
@@ -737,8 +761,9 @@ def plan_segments(
         coefficients, its scalar SegmentProblem and its slice of `objective_data`.
       solver: "swarm+exact", "exact" (peak objectives only) or "swarm"; None picks
         `default_solver(objective)` (module docstring).
-      num_particles, num_iters: the swarm's size and iterations; `num_iters=None` picks
-        `default_num_iters(objective, solver)`.
+      num_particles, num_iters: the swarm's size and iterations; None picks
+        `default_num_particles(objective, solver)` (8 beside the exact solver, 16 alone) and
+        `default_num_iters(objective, solver)` (1 beside it, 50 alone).
       subdivisions: sub-intervals on which the swarm's fitness takes convex-hull bounds.
       method: swarm method passed to `jaxqpso.minimize` ("iqpso", "qpso" or "pso").
       tie_break: weight of the secondary term. The exact solver minimises the peak plus
@@ -799,6 +824,8 @@ def plan_segments(
         raise ValueError(f"objective must be one of {OBJECTIVES} or a callable, got {objective!r}")
     if num_iters is None:
         num_iters = default_num_iters(objective, solver)
+    if num_particles is None:
+        num_particles = default_num_particles(objective, solver)
     if degree < 4 and "exact" in solver:
         raise ValueError(f"degree must be >= 4 for solver={solver!r}, got {degree}")
     if degree < 3:
@@ -827,7 +854,7 @@ def plan_segments(
         degree=degree,
         objective=objective,
         solver=solver,
-        num_particles=num_particles,
+        num_particles=num_particles if "swarm" in solver else 0,
         num_iters=num_iters if "swarm" in solver else 0,
         subdivisions=subdivisions,
         method=method,
