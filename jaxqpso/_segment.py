@@ -412,7 +412,7 @@ def _plan_flat_impl(
 # newer fusion emitters, and the exact solve slower (profiling runs, tile of 512, float32,
 # 2-core CPU, not committed benchmarks: swarm of 16 x 50, 110 against 124 ms; exact 165
 # against 139 ms). On the CPU the tile programme of solver="swarm" is compiled with the legacy
-# ones; "swarm+exact" (8 swarm iterations) and "exact" use the fusion emitters. The plain
+# ones; "swarm+exact" (a small swarm) and "exact" use the fusion emitters. The plain
 # programme, without options, is what other backends and a caller's own `jax.jit` compile
 # (XLA takes compiler options at the top level only); both give the same plans to rounding
 # (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two).

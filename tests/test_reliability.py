@@ -465,9 +465,12 @@ def test_same_key_same_plan_across_calls_batch_sizes_and_chunks(dtype, request):
                                   tile=TILE))
         for name, x in part._asdict().items():
             np.testing.assert_array_equal(x, getattr(full, name)[start : start + size], name)
-    other = host(plan_segments(rows(0, 37), key=jax.random.key(12), tile=TILE))
-    # The key matters (to the swarm; the exact solver uses none).
-    assert not np.array_equal(other.history, full.history[:37])
+    other = host(plan_segments(problem, key=jax.random.key(12), tile=TILE))
+    # The key matters (to the swarm; the exact solver uses none). At the default budget beside
+    # the exact solver (8 x 1) the swarm's best is mostly its particle at z = 0, which no key
+    # moves, so the key shows in the swarm's history of a few rows (8 of these 300 when
+    # measured; none of the first 37), and in none of these plans.
+    assert not np.array_equal(other.history, full.history)
 
 
 def test_random_problems_does_not_raise_on_a_ruckig_error():

@@ -43,6 +43,8 @@ BENCHES = {
     "reference_gaps": ("what the Bernstein model costs per degree (LP optima)", "20 min",
                        ("scipy", "ruckig")),
     "retime": ("retimed paths against TOPP-RA", "3 min", ("toppra",)),
+    "swarm_budget": ("what the swarm's budget costs and adds beside the exact solver", "8 min",
+                     ("ruckig",)),
     "tile_agreement": ("plans of the same problems in two tile sizes, float32 and float64",
                        "3 min", ("ruckig",)),
     "verify": ("randomised verification by an independent NumPy checker", "2 min per 100k",
