@@ -648,11 +648,12 @@ def _is_peak(objective) -> bool:
 
 # The swarm's budget beside the exact solver, particles x iterations (README, "Solvers";
 # bench/results/swarm_budget.md). Its plan is a second candidate, kept for ~3 % of mixed
-# problems, and which plans it adds did not change with the budget from 2 x 1 to 16 x 8: they
-# come from its first particle, at z = 0. What the budget costs does: 16 x 8 made the default
-# 1.5x slower than the exact mode, the smallest budgets cost about the certificate of the
-# second plan. 8 particles is the smallest power-of-two swarm in which IQPSO's selection
-# (Eq. 32-33) moves a particle (round(0.1 P) >= 1); one iteration keeps one step of it.
+# problems, and which it keeps hardly changed with the budget (323-327 of 10,240 from 2 x 1
+# to 16 x 8, the same 23 rescues); at 8 x 1 all of them are its first particle's, at z = 0.
+# What the budget costs does change: 16 x 8 made the default 1.5x slower than the exact
+# mode, and the smallest budgets cost about the certificate of the second plan. 8 particles
+# is the smallest power-of-two swarm in which IQPSO's natural selection (Section 2.3) moves
+# a particle (round(0.1 P) >= 1); one iteration keeps one step of it.
 SWARM_PARTICLES_WITH_EXACT = 8
 SWARM_ITERS_WITH_EXACT = 1
 
@@ -664,7 +665,7 @@ def default_num_iters(
 
     Beside the exact solver (solver="swarm+exact") the swarm is the paper's pipeline kept as a
     second candidate, and the exact plan does not start from it (a dual method starts from a
-    dual-feasible basis). Which plans the swarm adds did not change with its budget (2 x 1 to
+    dual-feasible basis). Which plans the swarm adds hardly changed with its budget (2 x 1 to
     16 x 8, bench/swarm_budget.py), what it costs did, so it gets a small one: 8 particles x 1
     iteration. Alone it gets 16 x 50.
 
