@@ -651,11 +651,19 @@ def _is_peak(objective) -> bool:
 # problems, and which it keeps hardly changed with the budget (323-327 of 10,240 from 2 x 1
 # to 16 x 8, the same 23 rescues); at 8 x 1 all of them are its first particle's, at z = 0.
 # What the budget costs does change: 16 x 8 made the default 1.5x slower than the exact
-# mode, and the smallest budgets cost about the certificate of the second plan. 8 particles
-# is the smallest power-of-two swarm in which IQPSO's natural selection (Section 2.3) moves
-# a particle (round(0.1 P) >= 1); one iteration keeps one step of it.
+# mode; the smallest cost what a near-empty swarm does (2 x 1 the same), likely mostly the
+# certificate of its plan. 8 particles is the smallest power-of-two swarm in which IQPSO's
+# natural selection (Section 2.3) moves a particle (round(0.1 P) >= 1); one iteration keeps
+# one step of it.
 SWARM_PARTICLES_WITH_EXACT = 8
 SWARM_ITERS_WITH_EXACT = 1
+# Particles and iterations per solver when `plan_segments` is given None (the exact solver
+# alone has no swarm).
+_SWARM_BUDGET = {
+    "swarm+exact": (SWARM_PARTICLES_WITH_EXACT, SWARM_ITERS_WITH_EXACT),
+    "exact": (0, 0),
+    "swarm": (16, 50),
+}
 
 
 def default_num_iters(
@@ -673,7 +681,7 @@ def default_num_iters(
     (1, 50, 0)
     """
     solver = default_solver(objective) if solver is None else solver
-    return {"swarm+exact": SWARM_ITERS_WITH_EXACT, "exact": 0, "swarm": 50}[solver]
+    return _SWARM_BUDGET[solver][1]
 
 
 def default_num_particles(
@@ -688,7 +696,7 @@ def default_num_particles(
     0
     """
     solver = default_solver(objective) if solver is None else solver
-    return {"swarm+exact": SWARM_PARTICLES_WITH_EXACT, "exact": 0, "swarm": 16}[solver]
+    return _SWARM_BUDGET[solver][0]
 
 
 MAX_TILE = 512
