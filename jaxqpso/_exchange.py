@@ -488,27 +488,44 @@ def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) 
     return _apply(st, upd)
 
 
-def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count: int, tol: float):
+def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: float,
+                   points=None):
     """`count` pivots priced by `price`, `refine` (one step), and the continuous violation at
-    the refined x: (state, (B,) violation >= 0).
+    the refined x: (state, (2, B) residuals; row 0 that violation, >= 0).
 
     The violation is the pricing of one more trip, without its pivot: one traced copy of the
     candidates' pricing serves both (a `continuous_violation` after the loop compiled a second
-    copy of every kernel of `_candidates`)."""
+    copy of every kernel of `_candidates`).
+
+    `points`: (x (2, k, B), fam, tau, sgn (2, k, B), use scalar bool). Where `use` holds, trip
+    i prices the state at x[i] with basis rows (fam, tau, sgn)[i] instead, without a pivot
+    (the state's `done` must be all True) and without `refine`: with `count` = 1 this is the
+    pricing of the Newton finish's two points, rows 0 and 1 of the residuals (`_rounds`),
+    by the same traced copy of the candidates' pricing as the pivots'."""
 
     def body(it, carry):
-        st, upd, _ = carry
+        st, upd, r = carry
         applied = _apply(st, upd)
         # As in `_pivot_loop`: the first trip prices at the state's own (refined) x.
         st = applied._replace(x=jnp.where(it == 0, st.x, applied.x))
         last = it == count
-        st = jax.lax.cond(last, lambda s: refine(lay, prob, s, steps=1), lambda s: s, st)
+        slot = 0
+        refine_here = last
+        if points is not None:
+            px, pfam, ptau, psgn, use = points
+            slot = jnp.where(use, jnp.minimum(it, 1), 0)
+            st = st._replace(x=jnp.where(use, px[slot], st.x),
+                             fam=jnp.where(use, pfam[slot], st.fam),
+                             tau=jnp.where(use, ptau[slot], st.tau),
+                             sgn=jnp.where(use, psgn[slot], st.sgn))  # fmt: skip
+            refine_here = last & ~use
+        st = jax.lax.cond(refine_here, lambda s: refine(lay, prob, s, steps=1), lambda s: s, st)
         row = price(st)
         new, new_upd = _plan(st, row, tol)
         st, upd = jax.lax.cond(last, lambda: (st, _no_update(st)), lambda: (new, new_upd))
-        return st, upd, row.r
+        return st, upd, r.at[slot].set(row.r)
 
-    r0 = jnp.zeros(st.done.shape, st.x.dtype)
+    r0 = jnp.zeros((2,) + st.done.shape, st.x.dtype)
     st, _, r = jax.lax.fori_loop(0, count + 1, body, (st, _no_update(st), r0))
     return st, jnp.maximum(-r, 0.0)
 
@@ -866,19 +883,120 @@ def _violations(lay: Layout, prob: Problem, offsets, st: _State, points: list, s
 # --------------------------------------------------------------------------- driver
 
 
-def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float, live=None):
+class _Prepared(NamedTuple):
+    """The finish before its pricing (`_finish_prepare`): the refined exchange state, its active
+    points and objective, and Newton's point (x, finite, objective, active points)."""
+
+    st: _State
+    pts: _Points
+    obj: jax.Array
+    x_n: jax.Array
+    finite: jax.Array
+    obj_n: jax.Array
+    pts_n: _Points
+
+
+def _finish_prepare(lay, prob, best: _State, settings) -> _Prepared:
+    """`_finish` up to its pricing: refinement, active points, Newton's steps."""
+    st = refine(lay, prob, best)
+    pts = active_points(lay, prob, st, settings)
+    cost = cost_vector(prob, lay.d, settings.penalty)
+    obj = kn.lead_sum(cost * st.x)
+    x_n, finite, obj_n, pts_n = newton_finish(lay, prob, st, settings, pts)
+    return _Prepared(st, pts, obj, x_n, finite, obj_n, pts_n)
+
+
+def _finish_points(prep: _Prepared) -> list:
+    """The two points the finish prices: the exchange's x at its basis rows, Newton's at its."""
+    st, pts_n = prep.st, prep.pts_n
+    return [(st.x, st.fam, st.tau, st.sgn), (prep.x_n, pts_n.fam, pts_n.tau, pts_n.sgn)]
+
+
+def _finish_select(lay, best: _State, best_v, prep: _Prepared, viol, viol_n) -> tuple:
+    """`_finish` after its pricing: `viol` and `viol_n` the continuous violations of the
+    exchange's refined x and of Newton's, each priced at its own points."""
+    tol = _tolerance(best.x.dtype)
+    st, pts, obj = prep.st, prep.pts, prep.obj
+    viol_n = jnp.where(prep.finite, viol_n, jnp.inf)
+    # Newton's point replaces the exchange's where it is no more violated and no worse.
+    no_worse = prep.obj_n <= obj + 1e3 * tol * (1 + jnp.abs(obj))
+    take = (viol_n <= jnp.maximum(viol, 10 * tol)) & no_worse
+    take = take | (viol_n < 0.25 * viol)
+    x = jnp.where(take, prep.x_n, st.x)
+    obj_x = jnp.where(take, prep.obj_n, obj)
+    viol = jnp.where(take, viol_n, viol)
+    pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), prep.pts_n, pts)
+    return _finish_end(lay, best, best_v, st, x, viol, obj, obj_x, pts)
+
+
+def _finish_end(lay, best: _State, best_v, st: _State, x, viol, obj, obj_x, pts) -> tuple:
+    """The fallback to the best round's x, and whether the result is optimal (`_finish`)."""
+    tol = _tolerance(best.x.dtype)
+    met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
+    back = ~met & (best_v < 0.25 * viol)
+    x = jnp.where(back, best.x, x)
+    viol = jnp.where(back, best_v, viol)
+    fam, tau, sgn = (jnp.where(back, b, a) for a, b in
+                     ((st.fam, best.fam), (st.tau, best.tau), (st.sgn, best.sgn)))  # fmt: skip
+    # Optimal: x meets every row and either its points' multipliers are nonnegative (the sign
+    # condition of the KKT conditions at Newton's point, whose stationarity is what its steps
+    # converge to and is not checked; the exchange's own multipliers are always nonnegative)
+    # or its objective is within 100 x the tolerance of the exchange's (a lower bound).
+    signs = jnp.min(jnp.where(pts.kind != 0, pts.y, 0.0), axis=0) >= -10 * tol
+    resolved = met & (signs | (obj_x <= obj + 1e2 * tol * (1 + jnp.abs(obj))))
+    return x, viol, pts, (fam, tau, sgn), resolved
+
+
+def _finish(lay, prob, offsets, best: _State, settings, best_v) -> tuple:
+    """The solution from an exchange's best state: refined, Newton-finished where that is no
+    worse (`newton_finish`). Returns (x, violation, points, basis rows, resolved): `resolved`
+    marks the segments whose x meets every row to within 10 x the tolerance and either has
+    nonnegative multipliers at its active points or an objective no more than 100 x the
+    tolerance (relative) above the exchange's. The exchange's objective is that of a
+    relaxation (an LP on fewer rows), a lower bound; so such an x is optimal (to within that
+    much), and further exchange rounds would not improve it (`solve`).
+
+    `best_v`: (B,) the continuous violation of `best.x` itself (the exchange rounds price it).
+    Where neither the refined x nor Newton's meets the rows and `best.x` is less than a quarter
+    as violated, `best.x` is the result (not resolved): refining a basis whose rows come in
+    near pairs at one maximum of |a| (a nearly singular basis) can move x far off in float32.
+    Seen on one machine's float32 rounding: seed 9, problem 2, tile of 64, refined to a
+    violation of 0.12 from the round's 1.4e-4, and a peak 3.8 % above the optimum. The points
+    returned with it stay those of the refined basis or Newton's, so the implicit derivative
+    (`_exact`) of such a segment is that of the nearby active set, not exact.
+
+    `solve` runs the same steps inside its exchange rounds' loop (`_rounds`), where the two
+    violations are priced by the rounds' own copy of the candidates' pricing; this standalone
+    form prices them with `_violations` (bench/exact_profile.py times it)."""
+    if not settings.newton_steps:
+        st = refine(lay, prob, best)
+        pts = active_points(lay, prob, st, settings)
+        obj = kn.lead_sum(cost_vector(prob, lay.d, settings.penalty) * st.x)
+        viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
+        return _finish_end(lay, best, best_v, st, st.x, viol, obj, obj, pts)
+    prep = _finish_prepare(lay, prob, best, settings)
+    viol, viol_n = _violations(lay, prob, offsets, prep.st, _finish_points(prep),
+                               settings.polish_steps)  # fmt: skip
+    return _finish_select(lay, best, best_v, prep, viol, viol_n)
+
+
+def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
     """Exchange rounds of 8 pivots (`solve`) from round `carry[1]` up to round `upto`, while
     some segment of the batch found a violated candidate in the last round (`live`: (B,)
-    bool, the segments that take part; default all)."""
+    bool, the segments that take part; default all), then `_finish` on the best states.
+    Returns the rounds' (state, round, best state, least violation) and `_finish`'s outputs.
+
+    The finish runs as one more trip of the rounds' loop, whose pricing loop (`_priced_pivots`)
+    then prices its two points: one traced copy of the candidates' pricing serves the pivots
+    and the finish (a separate `_finish` compiled a second copy: the exact solve's tile-64
+    programme had 626 kernels, 566 with one copy). The values are those of `_finish` bit for
+    bit (bench/bitwise.py)."""
     per = 8
 
     def price(st):
         return _continuous_row(lay, prob, offsets, st, settings.polish_steps)
 
-    def exchange_round(carry):
-        st0, r, best0, best_v0 = carry
-        st = st0._replace(done=jnp.zeros_like(st0.done) if live is None else ~live)
-        st, v = _priced_pivots(lay, prob, st, price, per, tol)
+    def exchange_round(st0, r, best0, best_v0, st, v):
         # Each segment keeps the state of its round of least continuous violation: in float32
         # a pivot on a nearly singular basis can undo what the rounds before it found.
         # A segment still violated at the refined x is not done, however its last pricing
@@ -901,69 +1019,50 @@ def _exchange_rounds(lay, prob, offsets, carry, settings, upto: int, tol: float,
         best = jax.tree_util.tree_map(keep, best, best0)
         return st, r + 1, best, keep(best_v, best_v0)
 
-    def more(carry):
+    def start(st0):
+        return st0._replace(done=jnp.zeros_like(st0.done) if live is None else ~live)
+
+    def rounds_left(st, r):
         # Another round while some segment found a violated candidate in the last.
-        st, r, _, _ = carry
         return (r == 0) | (jnp.any(~st.done) & (r < upto))
 
-    return jax.lax.while_loop(more, exchange_round, carry)
-
-
-def _finish(lay, prob, offsets, best: _State, settings, best_v) -> tuple:
-    """The solution from an exchange's best state: refined, Newton-finished where that is no
-    worse (`newton_finish`). Returns (x, violation, points, basis rows, resolved): `resolved`
-    marks the segments whose x meets every row to within 10 x the tolerance and either has
-    nonnegative multipliers at its active points or an objective no more than 100 x the
-    tolerance (relative) above the exchange's. The exchange's objective is that of a
-    relaxation (an LP on fewer rows), a lower bound; so such an x is optimal (to within that
-    much), and further exchange rounds would not improve it (`solve`).
-
-    `best_v`: (B,) the continuous violation of `best.x` itself (the exchange rounds price it).
-    Where neither the refined x nor Newton's meets the rows and `best.x` is less than a quarter
-    as violated, `best.x` is the result (not resolved): refining a basis whose rows come in
-    near pairs at one maximum of |a| (a nearly singular basis) can move x far off in float32.
-    Seen on one machine's float32 rounding: seed 9, problem 2, tile of 64, refined to a
-    violation of 0.12 from the round's 1.4e-4, and a peak 3.8 % above the optimum. The points
-    returned with it stay those of the refined basis or Newton's, so the implicit derivative
-    (`_exact`) of such a segment is that of the nearby active set, not exact."""
-    tol = _tolerance(best.x.dtype)
-    st = refine(lay, prob, best)
-    pts = active_points(lay, prob, st, settings)
-    cost = cost_vector(prob, lay.d, settings.penalty)
-    obj = kn.lead_sum(cost * st.x)
-    x, obj_x = st.x, obj
     if not settings.newton_steps:
-        viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
-    else:
-        x_n, finite, obj_n, pts_n = newton_finish(lay, prob, st, settings, pts)
-        # The violations of the exchange's x and Newton's, each priced at its own points.
-        viol, viol_n = _violations(
-            lay, prob, offsets, st,
-            [(st.x, st.fam, st.tau, st.sgn), (x_n, pts_n.fam, pts_n.tau, pts_n.sgn)],
-            settings.polish_steps,
-        )
-        viol_n = jnp.where(finite, viol_n, jnp.inf)
-        # Newton's point replaces the exchange's where it is no more violated and no worse.
-        no_worse = obj_n <= obj + 1e3 * tol * (1 + jnp.abs(obj))
-        take = (viol_n <= jnp.maximum(viol, 10 * tol)) & no_worse
-        take = take | (viol_n < 0.25 * viol)
-        x = jnp.where(take, x_n, x)
-        obj_x = jnp.where(take, obj_n, obj)
-        viol = jnp.where(take, viol_n, viol)
-        pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), pts_n, pts)
-    met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
-    back = ~met & (best_v < 0.25 * viol)
-    x = jnp.where(back, best.x, x)
-    viol = jnp.where(back, best_v, viol)
-    fam, tau, sgn = (jnp.where(back, b, a) for a, b in
-                     ((st.fam, best.fam), (st.tau, best.tau), (st.sgn, best.sgn)))  # fmt: skip
-    # Optimal: x meets every row and either its points' multipliers are nonnegative (the sign
-    # condition of the KKT conditions at Newton's point, whose stationarity is what its steps
-    # converge to and is not checked; the exchange's own multipliers are always nonnegative)
-    # or its objective is within 100 x the tolerance of the exchange's (a lower bound).
-    signs = jnp.min(jnp.where(pts.kind != 0, pts.y, 0.0), axis=0) >= -10 * tol
-    resolved = met & (signs | (obj_x <= obj + 1e2 * tol * (1 + jnp.abs(obj))))
-    return x, viol, pts, (fam, tau, sgn), resolved
+
+        def body(carry):
+            st0, r, best0, best_v0 = carry
+            st, v = _priced_pivots(lay, prob, start(st0), price, per, tol)
+            return exchange_round(st0, r, best0, best_v0, st, v[0])
+
+        out = jax.lax.while_loop(lambda c: rounds_left(c[0], c[1]), body, carry)
+        return out, _finish(lay, prob, offsets, out[2], settings, out[3])
+
+    def finish_trip(best, _):
+        return _finish_prepare(lay, prob, best, settings)
+
+    def body(carry):
+        st0, r, best0, best_v0, finished, prep, v_fin = carry
+        fin = ~rounds_left(st0, r)  # the rounds are over: this trip is the finish
+        prep = jax.lax.cond(fin, finish_trip, lambda _, p: p, best0, prep)
+        # The finish prices its two points without a pivot: every segment is done, and the
+        # pricing loop takes x and the basis rows from `points` (`_priced_pivots`).
+        st = start(st0)
+        st = st._replace(done=st.done | fin)
+        points = [jnp.stack(a) for a in zip(*_finish_points(prep), strict=True)]
+        st, v = _priced_pivots(lay, prob, st, price, jnp.where(fin, 1, per), tol, (*points, fin))
+        # On the finish's trip no segment pivots, so this leaves the states as they were but
+        # for `done`, which later rounds start from (`solve`): it is put back.
+        st, r_next, best, best_v = exchange_round(st0, r, best0, best_v0, st, v[0])
+        st = st._replace(done=jnp.where(fin, st0.done, st.done))
+        r = jnp.where(fin, r, r_next)
+        return st, r, best, best_v, finished | fin, prep, jnp.where(fin, v, v_fin)
+
+    _, _, best0, best_v0 = carry
+    prep0 = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(finish_trip, best0, None))
+    v0 = jnp.zeros((2,) + best_v0.shape, best_v0.dtype)
+    out = jax.lax.while_loop(lambda c: ~c[4], body, (*carry, jnp.asarray(False), prep0, v0))
+    st, r, best, best_v, _, prep, v = out
+    res = _finish_select(lay, best, best_v, prep, v[0], v[1])
+    return (st, r, best, best_v), res
 
 
 def _columns(tree, idx):
@@ -1021,9 +1120,8 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         sub_prob, sub_offsets, (sub_st, sub_best, sub_v) = _columns((prob, offsets, tree), cols)
         sub_st = sub_st._replace(done=sub_st.done | ~valid)
         r0 = jnp.where(early, 0, first).astype(jnp.int32)
-        sub = _exchange_rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v),
-                               settings, jnp.where(early, first, rounds), tol, valid)
-        res = _finish(lay, sub_prob, sub_offsets, sub[2], settings, sub[3])
+        sub, res = _rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v), settings,
+                           jnp.where(early, first, rounds), tol, valid)
         put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
 
         def scatter(a, b):
