@@ -95,20 +95,19 @@ def _critical_point(d1: jax.Array, d2: jax.Array) -> jax.Array:
     bound valid; a good one makes it tight."""
     dtype = d1.dtype
     k = d1.shape[0] - 1
-    lo = jnp.zeros(d1.shape[1:], dtype)
-    hi = jnp.ones(d1.shape[1:], dtype)
-    f_lo = d1[0]
-    start = jnp.full(d1.shape[1:], 0.5, dtype)
-    found = jnp.zeros(d1.shape[1:], bool)
-    for i in range(k):
-        a, b = d1[i], d1[i + 1]
-        cross = (jnp.sign(a) != jnp.sign(b)) & ~found
-        frac = a / jnp.where(a == b, 1.0, a - b)
-        start = jnp.where(cross, (i + jnp.clip(frac, 0.0, 1.0)) / k, start)
-        found = found | cross
-    u = start
-    best, best_f = start, jnp.full(d1.shape[1:], jnp.inf, dtype)
-    for _ in range(NEWTON):
+    shape = d1.shape[1:]
+    # The first sign change of the control polygon, all edges at once (one array operation
+    # per step, not one per edge: fewer kernels to compile).
+    a, b = d1[:-1], d1[1:]
+    cross = jnp.sign(a) != jnp.sign(b)
+    frac = a / jnp.where(a == b, 1.0, a - b)
+    edge = jnp.arange(k, dtype=dtype).reshape((k,) + (1,) * len(shape))
+    first = cross & (jnp.cumsum(cross.astype(jnp.int32), axis=0) == 1)
+    at = kn.lead_sum(jnp.where(first, (edge + jnp.clip(frac, 0.0, 1.0)) / k, 0.0))
+    start = jnp.where(jnp.any(cross, axis=0), at, jnp.full(shape, 0.5, dtype))
+
+    def newton(_, carry):
+        u, best, best_f, lo, hi, f_lo = carry
         f = kn.dot(bz.basis_values(k, u), d1)
         fp = kn.dot(bz.basis_values(k - 1, u), d2)
         better = jnp.abs(f) < best_f
@@ -121,6 +120,11 @@ def _critical_point(d1: jax.Array, d2: jax.Array) -> jax.Array:
         step = u - f / jnp.where(fp == 0, 1.0, fp)
         inside = (step >= lo) & (step <= hi) & (fp != 0)
         u = jnp.where(inside, step, 0.5 * (lo + hi))
+        return u, best, best_f, lo, hi, f_lo
+
+    carry = (start, start, jnp.full(shape, jnp.inf, dtype), jnp.zeros(shape, dtype),
+             jnp.ones(shape, dtype), d1[0])  # fmt: skip
+    u, best, best_f, *_ = jax.lax.fori_loop(0, NEWTON, newton, carry)
     f = kn.dot(bz.basis_values(k, u), d1)
     return jnp.where(jnp.abs(f) < best_f, u, best)
 
@@ -215,17 +219,23 @@ def max_abs_bound(c: jax.Array, cells: int = CELLS, refine: int = REFINE) -> jax
         return kn.lead_max(bound)
     pending = jnp.where(monotone, -jnp.inf, bound)
     iota = jnp.arange(cells, dtype=jnp.int32).reshape((cells,) + (1,) * len(shape))
-    chosen, picks = [], []
-    for _ in range(min(refine, cells)):
+    count = min(refine, cells)
+
+    def pick(j, carry):
+        # The cell of largest pending bound (the first such), its coefficients and hull bound.
+        pending, taken, chosen, chosen_hull = carry
         _, i = kn.lead_argmax(pending)
         hot = iota == i[None]
         pending = jnp.where(hot, -jnp.inf, pending)
-        picks.append(hot)
-        chosen.append(jnp.sum(jnp.where(hot[None], r0, 0.0), axis=1))  # (m + 1, ...)
-    refined = _half_bounds(jnp.stack(chosen, axis=1))  # (refine, ...)
-    taken = functools.reduce(jnp.logical_or, picks)
+        chosen = chosen.at[:, j].set(jnp.sum(jnp.where(hot[None], r0, 0.0), axis=1))
+        chosen_hull = chosen_hull.at[j].set(kn.lead_max(jnp.where(hot, bound, -jnp.inf)))
+        return pending, taken | hot, chosen, chosen_hull
+
+    carry = (pending, jnp.zeros(bound.shape, bool), jnp.zeros((m + 1, count) + shape, c.dtype),
+             jnp.zeros((count,) + shape, c.dtype))  # fmt: skip
+    _, taken, chosen, chosen_hull = jax.lax.fori_loop(0, count, pick, carry)
+    refined = _half_bounds(chosen)  # (refine, ...)
     rest = kn.lead_max(jnp.where(taken & ~monotone, -jnp.inf, bound))
-    chosen_hull = jnp.stack([kn.lead_max(jnp.where(p, bound, -jnp.inf)) for p in picks])
     return jnp.maximum(rest, kn.lead_max(jnp.minimum(refined, chosen_hull)))
 
 

@@ -582,10 +582,11 @@ def polish(lay: Layout, polys: tuple, tau, sgn, steps: int):
     hw = lay.half_width
     lo = jnp.clip(tau - hw, 0.0, 1.0)
     hi = jnp.clip(tau + hw, 0.0, 1.0)
-    # Unrolled: the polish runs inside every pivot of the continuous exchange, and as a
-    # `fori_loop` its trips cost ~1.5 ms more per one-segment call on XLA:CPU (tile of 8,
-    # profiling run) for ~0.4 s less compile.
-    for _ in range(steps):
+    # A loop, not unrolled: 29 fewer kernels in the exact solve's tile-64 programme, the same
+    # bits, and no measurable cost now (one segment: 1.63 against 1.78 ms per call of the
+    # tile programme, tile of 8: 9.1 against 8.8 ms; medians of 10 interleaved blocks, one
+    # process, a check run). An earlier planner's trips cost ~1.5 ms more per call as a loop.
+    def step(_, tau):
         d1, d2 = _evaluate(lay, polys, tau, (1, 2))
         curv = sgn * d2
         newton = -d1 / jnp.where(curv < 0, d2, 1.0)
@@ -593,8 +594,9 @@ def polish(lay: Layout, polys: tuple, tau, sgn, steps: int):
         # its limit with zero slope, say) step into the interval.
         up = jnp.sign(sgn * d1)
         up = jnp.where(up == 0, jnp.where(tau < 0.5, 1.0, -1.0), up)
-        tau = jnp.clip(tau + jnp.where(curv < 0, newton, up * hw), lo, hi)
-    return tau
+        return jnp.clip(tau + jnp.where(curv < 0, newton, up * hw), lo, hi)
+
+    return jax.lax.fori_loop(0, steps, step, tau)
 
 
 def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, coef, x) -> jax.Array:
