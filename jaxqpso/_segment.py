@@ -464,10 +464,7 @@ def _tile_workers(count: int) -> int:
     the tiles of a call run side by side, one thread per core. Each tile is the same compiled
     programme on its own rows, so the plans do not depend on the threads (bitwise).
     """
-    import os
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(count, cores or 1))
+    return max(1, min(count, _cpu_cores()))
 
 
 def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
@@ -702,30 +699,62 @@ def default_num_particles(
 MAX_TILE = 512
 
 
-def default_tile(batch: int) -> int:
-    """Segments per compiled tile for a batch: 1 for one segment, else 8, 64 or 512, the
-    smallest that holds it.
+# Relative time of one call of the tile programme of 8, 64 and 512 segments on the CPU (float32,
+# defaults, 2-core CPU, one thread per tile; check run on 51ca446, medians of interleaved
+# blocks in one process: 12.7-15.8 ms for one or two tiles of 8, 23-28 ms for one or two of
+# 64, 145-182 ms for one of 512).
+_TILE_COST = {8: 1.0, 64: 2.5, 512: 15.0}
 
-    Small batches are planned in one small tile (five segments cost a tile of 8, not a whole
-    512-segment tile); large ones in tiles of 512 (float32, 4,096 segments, 2-core CPU:
-    3.0k segments/s at tile 128, 3.8k at 512, 3.2k at 2,048). A call of one segment is mostly
-    the fixed cost of the programme's loop trips, and a programme of one row runs them faster
-    than one of two rows (likely as XLA can drop a batch axis of size 1; not examined
-    further): 3.41 against 5.25 ms per call in a tile of 2, float32, 2-core CPU
-    (`bench/results/core_speed.md`). Two segments and more keep the tile of 8, so that
-    batches of 2-8 share one programme (two segments as two tiles of 1 in two threads took
-    9.0 against 6.4 ms, a check run). Four sizes only, so a session that plans batches of
-    many sizes compiles at most four tile programmes per setting.
 
-    >>> default_tile(1), default_tile(2), default_tile(100), default_tile(10_000)
-    (1, 8, 512, 512)
+def _cpu_cores() -> int:
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, cores or 1)
+
+
+def default_tile(batch: int, workers: int | None = None) -> int:
+    """Segments per compiled tile for a batch: 1 for one segment, else 8, 64 or 512.
+
+    On the CPU the tiles of a call run side by side, one thread per core (`workers`, default
+    the cores this process may use; `_tile_workers`), so the tile is the one whose calls take
+    least time in all: rounds of `workers` tile calls, each round costing what one call of that
+    tile programme costs (`_TILE_COST`, measured; ties go to the larger tile). Small tiles keep
+    every core busy on small batches, the tile of 512 plans most segments per core-second
+    (float32, 4,096 segments, 2-core CPU: 3.0k segments/s at tile 128, 3.8k at 512, 3.2k at
+    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 12.7 against 23.3 ms in
+    one tile of 64), 33-640 in tiles of 64 (512 segments: 97 against 145 ms in one tile of
+    512), more in tiles of 512. On other backends, whose tiles run in turn, and with
+    `workers=0`, the smallest of 8, 64 and 512 that holds the batch.
+
+    A call of one segment is mostly the fixed cost of the programme's loop trips, and a
+    programme of one row runs them faster than one of two rows (likely as XLA can drop a
+    batch axis of size 1; not examined further): 3.41 against 5.25 ms per call in a tile of 2,
+    float32, 2-core CPU (`bench/results/core_speed.md`). Four sizes only, so a session that
+    plans batches of many sizes compiles at most four tile programmes per setting. Plans are
+    bitwise the same for one tile size and agree to rounding across sizes (README,
+    "Guarantees").
+
+    >>> [default_tile(n, workers=2) for n in (1, 2, 32, 33, 640, 641, 10_000)]
+    [1, 8, 8, 64, 64, 512, 512]
+    >>> default_tile(100, workers=0)
+    512
     """
     if batch <= 1:
         return 1
-    for tile in (8, 64):
-        if batch <= tile:
-            return tile
-    return MAX_TILE
+    if workers is None:
+        workers = _cpu_cores() if jax.default_backend() == "cpu" else 0
+    if workers <= 0:
+        for tile in (8, 64):
+            if batch <= tile:
+                return tile
+        return MAX_TILE
+
+    def cost(tile):
+        tiles = -(-batch // tile)
+        return -(-tiles // workers) * _TILE_COST[tile]  # rounds of calls times their cost
+
+    return min((8, 64, MAX_TILE), key=lambda tile: (cost(tile), -tile))
 
 
 def plan_segments(
