@@ -928,12 +928,7 @@ def _finish_select(lay, best: _State, best_v, prep: _Prepared, viol, viol_n) -> 
     obj_x = jnp.where(take, prep.obj_n, obj)
     viol = jnp.where(take, viol_n, viol)
     pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), prep.pts_n, pts)
-    return _finish_end(lay, best, best_v, st, x, viol, obj, obj_x, pts)
-
-
-def _finish_end(lay, best: _State, best_v, st: _State, x, viol, obj, obj_x, pts) -> tuple:
-    """The fallback to the best round's x, and whether the result is optimal (`_finish`)."""
-    tol = _tolerance(best.x.dtype)
+    # The fallback to the best round's x, and whether the result is optimal (`_finish`).
     met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
     back = ~met & (best_v < 0.25 * viol)
     x = jnp.where(back, best.x, x)
@@ -969,13 +964,8 @@ def _finish(lay, prob, offsets, best: _State, settings, best_v) -> tuple:
 
     `solve` runs the same steps inside its exchange rounds' loop (`_rounds`), where the two
     violations are priced by the rounds' own copy of the candidates' pricing; this standalone
-    form prices them with `_violations` (bench/exact_profile.py times it)."""
-    if not settings.newton_steps:
-        st = refine(lay, prob, best)
-        pts = active_points(lay, prob, st, settings)
-        obj = kn.lead_sum(cost_vector(prob, lay.d, settings.penalty) * st.x)
-        viol = continuous_violation(lay, prob, offsets, st, settings.polish_steps)
-        return _finish_end(lay, best, best_v, st, st.x, viol, obj, obj, pts)
+    form prices them with `_violations` (bench/exact_profile.py times it). With
+    `newton_steps=0` Newton's point is the refined x itself, at the merged active points."""
     prep = _finish_prepare(lay, prob, best, settings)
     viol, viol_n = _violations(lay, prob, offsets, prep.st, _finish_points(prep),
                                settings.polish_steps)  # fmt: skip
@@ -1027,16 +1017,6 @@ def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
     def rounds_left(st, r):
         # Another round while some segment found a violated candidate in the last.
         return (r == 0) | (jnp.any(~st.done) & (r < upto))
-
-    if not settings.newton_steps:
-
-        def body(carry):
-            st0, r, best0, best_v0 = carry
-            st, v = _priced_pivots(lay, prob, start(st0), price, per, tol)
-            return exchange_round(st0, r, best0, best_v0, st, v[0])
-
-        out = jax.lax.while_loop(lambda c: rounds_left(c[0], c[1]), body, carry)
-        return out, _finish(lay, prob, offsets, out[2], settings, out[3])
 
     def finish_trip(best, _):
         return _finish_prepare(lay, prob, best, settings)

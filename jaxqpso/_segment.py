@@ -700,9 +700,8 @@ MAX_TILE = 512
 
 
 # Relative time of one call of the tile programme of 8, 64 and 512 segments on the CPU (float32,
-# defaults, 2-core CPU, one thread per tile; check run on 51ca446, medians of interleaved
-# blocks in one process: 12.7-15.8 ms for one or two tiles of 8, 23-28 ms for one or two of
-# 64, 145-182 ms for one of 512).
+# defaults, 2-core CPU, one thread per tile): about 12, 25-30 and 170-185 ms per round of
+# calls (bench/results/tile_choice.md).
 _TILE_COST = {8: 1.0, 64: 2.5, 512: 15.0}
 
 
@@ -722,10 +721,12 @@ def default_tile(batch: int, workers: int | None = None) -> int:
     tile programme costs (`_TILE_COST`, measured; ties go to the larger tile). Small tiles keep
     every core busy on small batches, the tile of 512 plans most segments per core-second
     (float32, 4,096 segments, 2-core CPU: 3.0k segments/s at tile 128, 3.8k at 512, 3.2k at
-    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 12.7 against 23.3 ms in
-    one tile of 64), 33-640 in tiles of 64 (512 segments: 97 against 145 ms in one tile of
-    512), more in tiles of 512. On other backends, whose tiles run in turn, and with
-    `workers=0`, the smallest of 8, 64 and 512 that holds the batch.
+    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 12.8 against 24.6 ms in
+    one tile of 64), 33-640 in tiles of 64 (512 segments: 131 against 184 ms in one tile of
+    512), more in tiles of 512 (`python bench/tile_choice.py`, `bench/results/tile_choice.md`;
+    at 48 segments tiles of 8 were faster there, 25.3 against 31.1 ms, a crossover the costs
+    place a little early). On other backends, whose tiles run in turn, and with `workers=0`,
+    the smallest of 8, 64 and 512 that holds the batch.
 
     A call of one segment is mostly the fixed cost of the programme's loop trips, and a
     programme of one row runs them faster than one of two rows (likely as XLA can drop a

@@ -47,6 +47,8 @@ BENCHES = {
                      ("ruckig",)),
     "tile_agreement": ("plans of the same problems in two tile sizes, float32 and float64",
                        "3 min", ("ruckig",)),
+    "tile_choice": ("the tile default_tile picks against the others, per batch size", "2 min",
+                    ("ruckig",)),
     "verify": ("randomised verification by an independent NumPy checker", "2 min per 100k",
                ("ruckig",)),
 }  # fmt: skip
