@@ -416,7 +416,17 @@ def _plan_flat_impl(
 # programme, without options, is what other backends and a caller's own `jax.jit` compile
 # (XLA takes compiler options at the top level only); both give the same plans to rounding
 # (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two).
+#
+# The tiles of up to `_QUICK_TILE` segments (a batch of up to 32 on two cores, and a single
+# segment) compile with the legacy emitters in every solver mode: XLA compiles them about a
+# third faster, and a small batch's first call is mostly compilation. Their calls run slower
+# (check runs, default settings, float32, 2-core CPU, one process, interleaved calls: one
+# segment 3.24 against 2.88 ms, 10 segments in tiles of 8 17.8 against 13.1 ms; the first call
+# of 10 segments in fresh processes 6.9-7.2 s against 8.6-10.0 s, three alternating pairs). From
+# 64 segments a tile the fusion emitters' faster calls win (a tile of 64: 56.2 against 36.3 ms
+# per call), README, "Throughput, compilation and memory".
 _SWARM_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_QUICK_TILE = 8
 _TILE_STATIC = ("tile", *_STATIC)
 
 
@@ -431,9 +441,9 @@ _tile_legacy = jax.jit(_tile_impl, static_argnames=_TILE_STATIC,
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
 
-def _cpu_options(solver: str) -> dict | None:
+def _cpu_options(solver: str, tile: int) -> dict | None:
     """Compiler options of a tile programme on the CPU backend (see `_SWARM_CPU_OPTIONS`)."""
-    return _SWARM_CPU_OPTIONS if solver == "swarm" else None
+    return _SWARM_CPU_OPTIONS if solver == "swarm" or tile <= _QUICK_TILE else None
 
 
 def _trace_context():
@@ -486,7 +496,7 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
         offset = jnp.asarray(index_offset, jnp.uint32)
         return _plan_flat_traced(problems, key, offset, objective_data, tile=tile, **static)
     cpu = jax.default_backend() == "cpu"
-    options = _cpu_options(static["solver"]) if cpu else None
+    options = _cpu_options(static["solver"], tile) if cpu else None
     fn = _tile_plain if options is None else _tile_legacy
     batch = problems.duration.shape[0]
 
