@@ -33,6 +33,7 @@ from jaxqpso._segment import (
     default_solver,
     default_tile,
     plan_segments,
+    set_quick_compile_tile,
 )
 from jaxqpso._spline import CubicSpline, cubic_spline, evaluate_spline
 from jaxqpso._stewart import (
@@ -101,6 +102,7 @@ __all__ = [
     "read_segments",
     "retime_path",
     "sample_path",
+    "set_quick_compile_tile",
     "stewart_fk",
     "stewart_ik",
     "stewart_limb_rates",

@@ -28,7 +28,7 @@ from typing import Any
 import jax
 
 _FOLDER: str | None = None
-_LOADED: dict[str, Callable] = {}
+_LOADED: dict[tuple, Callable] = {}  # (name, compiler options) -> call
 _UNEXPORTABLE: set[str] = set()
 _REGISTERED = False
 
@@ -81,8 +81,9 @@ def tile_call(
     if _FOLDER is None or any(callable(v) for v in static.values()):
         return None
     name = _name(args, tile, static)
-    if name in _LOADED:
-        return _LOADED[name]
+    loaded = (name, tuple(sorted((compiler_options or {}).items())))
+    if loaded in _LOADED:
+        return _LOADED[loaded]
     if name in _UNEXPORTABLE:
         return None
     from jax import export
@@ -112,5 +113,5 @@ def tile_call(
         except Exception:  # an unwritable cache, or a tree jax.export cannot serialize
             pass  # plan with the exported programme, without keeping it
     call = jax.jit(exported.call, compiler_options=compiler_options)
-    _LOADED[name] = call
+    _LOADED[loaded] = call
     return call

@@ -417,16 +417,39 @@ def _plan_flat_impl(
 # (XLA takes compiler options at the top level only); both give the same plans to rounding
 # (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two).
 #
-# The tiles of up to `_QUICK_TILE` segments (a batch of up to 32 on two cores, and a single
-# segment) compile with the legacy emitters in every solver mode: XLA compiles them about a
-# third faster, and a small batch's first call is mostly compilation. Their calls run slower
-# (check runs, default settings, float32, 2-core CPU, one process, interleaved calls: one
-# segment 3.24 against 2.88 ms, 10 segments in tiles of 8 17.8 against 13.1 ms; the first call
-# of 10 segments in fresh processes 6.9-7.2 s against 8.6-10.0 s, three alternating pairs). From
-# 64 segments a tile the fusion emitters' faster calls win (a tile of 64: 56.2 against 36.3 ms
-# per call), README, "Throughput, compilation and memory".
+# The tiles of up to `_QUICK_TILE` segments (a single segment, and a batch of up to 32 on two
+# cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`).
 _SWARM_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _QUICK_TILE = 8
+
+
+def set_quick_compile_tile(max_tile: int) -> int:
+    """Compile the tile programmes of up to `max_tile` segments for a quick first call on the
+    CPU; returns the previous setting (default 8; 0: none).
+
+    A small batch's first call is mostly XLA's compilation of its tile programme. With
+    XLA:CPU's legacy emitters it compiles about a third faster, and the programme's calls run
+    slower; from a tile of 64 segments the faster calls of the fusion emitters win. So by
+    default the tiles of 1 and 8 segments (`default_tile`: one segment, and batches of up to
+    32 on two cores) compile with the legacy emitters, and larger tiles with the fusion
+    emitters (solver="swarm" uses the legacy ones in every tile). The measured trade, on a
+    2-core CPU at the defaults, is in README ("Throughput, compilation and memory",
+    `python bench/quick_compile.py`). A process that plans many small batches can set 0 to
+    trade a slower first call for faster calls.
+
+    Plans of one tile size are the same with either emitters to the rounding of another
+    programme (as across tile sizes, README "Guarantees"). Only the CPU backend's tile
+    programmes are affected; inside a caller's `jax.jit` the caller's compiler options apply.
+
+    >>> previous = set_quick_compile_tile(0)
+    >>> previous, set_quick_compile_tile(previous)
+    (8, 0)
+    """
+    global _QUICK_TILE
+    if isinstance(max_tile, bool) or not isinstance(max_tile, (int, np.integer)) or max_tile < 0:
+        raise ValueError(f"max_tile must be an integer >= 0, got {max_tile!r}")
+    previous, _QUICK_TILE = _QUICK_TILE, int(max_tile)
+    return previous
 _TILE_STATIC = ("tile", *_STATIC)
 
 
@@ -711,7 +734,10 @@ MAX_TILE = 512
 
 # Relative time of one call of the tile programme of 8, 64 and 512 segments on the CPU (float32,
 # defaults, 2-core CPU, one thread per tile): about 12, 25-30 and 170-185 ms per round of
-# calls (bench/results/tile_choice.md).
+# calls when they were set; since the tiles of 8 compile quick (`set_quick_compile_tile`),
+# about 19-21, 28-32 and 181-205 ms, and the costs still pick the fastest tile at every
+# measured size but 32 segments, where the two tie (33.0 ms in tiles of 8, 32.7 in one of 64;
+# bench/results/tile_choice.md).
 _TILE_COST = {8: 1.0, 64: 2.5, 512: 15.0}
 
 
@@ -731,12 +757,13 @@ def default_tile(batch: int, workers: int | None = None) -> int:
     tile programme costs (`_TILE_COST`, measured; ties go to the larger tile). Small tiles keep
     every core busy on small batches, the tile of 512 plans most segments per core-second
     (float32, 4,096 segments, 2-core CPU: 3.0k segments/s at tile 128, 3.8k at 512, 3.2k at
-    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 12.8 against 24.6 ms in
-    one tile of 64), 33-640 in tiles of 64 (512 segments: 131 against 184 ms in one tile of
-    512), more in tiles of 512 (`python bench/tile_choice.py`, `bench/results/tile_choice.md`;
-    at 48 segments tiles of 8 were faster there, 25.3 against 31.1 ms, a crossover the costs
-    place a little early). On other backends, whose tiles run in turn, and with `workers=0`,
-    the smallest of 8, 64 and 512 that holds the batch.
+    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 19.1 against 28.2 ms in
+    one tile of 64; 32 segments: 33.0 against 32.7 ms, a tie), 33-640 in tiles of 64 (48
+    segments: 31.4 against 39.4 ms in tiles of 8; 512: 147 against 205 ms in one tile of 512),
+    more in tiles of 512 (1,024: 234 against 279 ms in tiles of 64; `python
+    bench/tile_choice.py`, `bench/results/tile_choice.md`). The tiles of 1 and 8 compile quick
+    on the CPU, with slower calls (`set_quick_compile_tile`). On other backends, whose tiles
+    run in turn, and with `workers=0`, the smallest of 8, 64 and 512 that holds the batch.
 
     A call of one segment is mostly the fixed cost of the programme's loop trips, and a
     programme of one row runs them faster than one of two rows (likely as XLA can drop a
