@@ -39,28 +39,24 @@ def _choices(num_particles: int, num_iters: int) -> dict[str, int]:
 
     from jaxqpso import SegmentProblem, _certificate, reference
     from jaxqpso import _segment as sg
-    from jaxqpso._exact import MARGIN, exact_coeffs
+    from jaxqpso._exact import MARGIN
     from jaxqpso._swarm_common import deb_better
 
-    # The candidates of `_segment._plan_tile`, each certified on its own.
+    # The candidates of `_segment._plan_tile` (`_segment._candidates`), each certified alone.
     @jax.jit
     def tile(prob, key, offset):
-        valid = sg._valid_rows(prob)
-        safe = sg._benign(prob, valid)
-        swarm, _, _ = sg._swarm_tile(
-            safe, key, offset, None, degree=sg.DEFAULT_DEGREE, objective="peak_acceleration",
-            num_particles=num_particles, num_iters=num_iters, subdivisions=4, method="iqpso",
-            tie_break=1e-5, options=(),
+        cands = sg._candidates(
+            prob, key, offset, None, degree=sg.DEFAULT_DEGREE, objective="peak_acceleration",
+            solver="swarm+exact", num_particles=num_particles, num_iters=num_iters,
+            subdivisions=4, method="iqpso", tie_break=1e-5, margin=MARGIN,
+            exact=sg.DEFAULT_EXACT, options=(),
         )  # fmt: skip
-        exact = exact_coeffs(
-            safe, degree=sg.DEFAULT_DEGREE, objective="peak_acceleration", tie_break=1e-5,
-            margin=MARGIN, settings=sg.DEFAULT_EXACT, jerks=None,
-        )  # fmt: skip
-        cs, ce = _certificate.certify(safe, swarm), _certificate.certify(safe, exact)
+        swarm, exact = cands.plans
+        cs, ce = _certificate.certify(cands.safe, swarm), _certificate.certify(cands.safe, exact)
         take = deb_better(
             cs.peak_acceleration, cs.max_violation, ce.peak_acceleration, ce.max_violation
         )
-        return take & valid, cs.max_violation > 0, ce.max_violation > 0
+        return take & cands.valid, cs.max_violation > 0, ce.max_violation > 0
 
     ps = reference.mixed_problems(5, 10240)
     parts = []

@@ -290,29 +290,22 @@ def _benign(problems: SegmentProblem, valid: jax.Array) -> SegmentProblem:
                             for name, f in zip(SegmentProblem._fields, problems, strict=True)))
 
 
-def _plan_tile(
-    problems: SegmentProblem,
-    key: jax.Array,
-    index_offset: jax.Array,
-    objective_data: Any,
-    *,
-    degree: int,
-    objective: str | Callable,
-    solver: str,
-    num_particles: int,
-    num_iters: int,
-    subdivisions: int,
-    method: str,
-    tie_break: float,
-    margin: float,
-    exact: ExchangeSettings,
-    options: tuple,
-    jerk_ends: bool = False,
-) -> SegmentPlan:
-    """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules.
+class _Candidates(NamedTuple):
+    """The solvers' plans of one (B,) tile before certification (`_candidates`)."""
 
-    With `jerk_ends` the per-segment data is {"j0": (B,), "j1": (B,)}: the boundary jerks the
-    exact solve meets (`plan_segments(boundary_jerk=...)`)."""
+    valid: jax.Array  # (B,) rows that passed the in-jit screen
+    safe: SegmentProblem  # the problems, invalid rows replaced by a benign one
+    plans: list  # (B, n + 1) coefficients per solver: the swarm's first, then the exact one
+    history: jax.Array  # (B, num_iters) the swarm's best objective per iteration
+    history_violation: jax.Array  # (B, num_iters)
+    objective_data: Any  # what the objective reads (None for the boundary jerks' data)
+
+
+def _candidates(problems, key, index_offset, objective_data, *, degree, objective, solver,
+                num_particles, num_iters, subdivisions, method, tie_break, margin, exact,
+                options, jerk_ends=False) -> _Candidates:  # fmt: skip
+    """The candidate plans of one (B,) tile, one per solver of `solver` (`_plan_tile`;
+    bench/swarm_budget.py certifies them one by one to count Deb's choices)."""
     dtype = problems.duration.dtype
     valid = _valid_rows(problems)
     safe = _benign(problems, valid)
@@ -336,6 +329,40 @@ def _plan_tile(
             objective_data = None
         plans.append(exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
                                   margin=margin, settings=exact, jerks=jerks))
+    return _Candidates(valid, safe, plans, history, history_v, objective_data)
+
+
+def _plan_tile(
+    problems: SegmentProblem,
+    key: jax.Array,
+    index_offset: jax.Array,
+    objective_data: Any,
+    *,
+    degree: int,
+    objective: str | Callable,
+    solver: str,
+    num_particles: int,
+    num_iters: int,
+    subdivisions: int,
+    method: str,
+    tie_break: float,
+    margin: float,
+    exact: ExchangeSettings,
+    options: tuple,
+    jerk_ends: bool = False,
+) -> SegmentPlan:
+    """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules.
+
+    With `jerk_ends` the per-segment data is {"j0": (B,), "j1": (B,)}: the boundary jerks the
+    exact solve meets (`plan_segments(boundary_jerk=...)`)."""
+    cands = _candidates(
+        problems, key, index_offset, objective_data, degree=degree, objective=objective,
+        solver=solver, num_particles=num_particles, num_iters=num_iters,
+        subdivisions=subdivisions, method=method, tie_break=tie_break, margin=margin,
+        exact=exact, options=options, jerk_ends=jerk_ends,
+    )  # fmt: skip
+    valid, safe, plans, history, history_v, objective_data = cands
+    batch = problems.duration.shape[0]
     # One certificate call for every candidate (side by side on the batch axis).
     count = len(plans)
     both = SegmentProblem(*(jnp.concatenate([f] * count) for f in safe))
