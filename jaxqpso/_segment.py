@@ -439,10 +439,12 @@ def _plan_flat_impl(
 # newer fusion emitters, and the exact solve slower (profiling runs, tile of 512, float32,
 # 2-core CPU, not committed benchmarks: swarm of 16 x 50, 110 against 124 ms; exact 165
 # against 139 ms). On the CPU the tile programme of solver="swarm" is compiled with the legacy
-# ones; "swarm+exact" (a small swarm) and "exact" use the fusion emitters. The plain
+# ones; "swarm+exact" (a small swarm) and "exact" use the fusion emitters in tiles of more
+# than `_QUICK_TILE` segments (below). The plain
 # programme, without options, is what other backends and a caller's own `jax.jit` compile
 # (XLA takes compiler options at the top level only); both give the same plans to rounding
-# (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two).
+# (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two, and
+# tests/test_core.py the exact solve's under jit, vmap and scan).
 #
 # The tiles of up to `_QUICK_TILE` segments (a single segment, and a batch of up to 32 on two
 # cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`).
@@ -455,8 +457,10 @@ def set_quick_compile_tile(max_tile: int) -> int:
     CPU; returns the previous setting (default 8; 0: none).
 
     A small batch's first call is mostly XLA's compilation of its tile programme. With
-    XLA:CPU's legacy emitters it compiles about a third faster, and the programme's calls run
-    slower; from a tile of 64 segments the faster calls of the fusion emitters win. So by
+    XLA:CPU's legacy emitters it compiles a fifth to a third faster (10 segments, fresh
+    processes: 6.3 against 8.0 s, half the peak memory), and the calls of a tile of 8 run about
+    30 % slower (a tile of 1: no slower); from a tile of 64 segments the fusion emitters'
+    faster calls win (a check run: 56 against 36 ms per call, compile 7.8 against 11.6 s). So by
     default the tiles of 1 and 8 segments (`default_tile`: one segment, and batches of up to
     32 on two cores) compile with the legacy emitters, and larger tiles with the fusion
     emitters (solver="swarm" uses the legacy ones in every tile). The measured trade, on a
@@ -465,7 +469,8 @@ def set_quick_compile_tile(max_tile: int) -> int:
     trade a slower first call for faster calls.
 
     Plans of one tile size are the same with either emitters to the rounding of another
-    programme (as across tile sizes, README "Guarantees"). Only the CPU backend's tile
+    programme: on 1,000 problems in tiles of 8 the coefficients were the same bits and the
+    certified peaks agreed to 1.9e-7 (float32) and 2.2e-16 (float64). Only the CPU backend's tile
     programmes are affected; inside a caller's `jax.jit` the caller's compiler options apply.
 
     >>> previous = set_quick_compile_tile(0)
@@ -477,6 +482,8 @@ def set_quick_compile_tile(max_tile: int) -> int:
         raise ValueError(f"max_tile must be an integer >= 0, got {max_tile!r}")
     previous, _QUICK_TILE = _QUICK_TILE, int(max_tile)
     return previous
+
+
 _TILE_STATIC = ("tile", *_STATIC)
 
 
