@@ -459,7 +459,7 @@ def set_quick_compile_tile(max_tile: int) -> int:
     A small batch's first call is mostly XLA's compilation of its tile programme. With
     XLA:CPU's legacy emitters it compiles a fifth to a third faster (10 segments, fresh
     processes: 6.3 against 8.0 s, half the peak memory), and the calls of a tile of 8 run about
-    30 % slower (a tile of 1: no slower); from a tile of 64 segments the fusion emitters'
+    30 % slower (a tile of 1: about as fast); from a tile of 64 segments the fusion emitters'
     faster calls win (a check run: 56 against 36 ms per call, compile 7.8 against 11.6 s). So by
     default the tiles of 1 and 8 segments (`default_tile`: one segment, and batches of up to
     32 on two cores) compile with the legacy emitters, and larger tiles with the fusion
