@@ -58,7 +58,7 @@ def _register() -> None:
     _REGISTERED = True
 
 
-def _name(args: tuple, tile: int, static: dict) -> str:
+def _name(impl: Callable, args: tuple, tile: int, static: dict) -> str:
     import jaxlib
 
     from jaxqpso import __version__
@@ -66,8 +66,8 @@ def _name(args: tuple, tile: int, static: dict) -> str:
     leaves, tree = jax.tree_util.tree_flatten(args)
     avals = [(tuple(x.shape), str(x.dtype)) for x in leaves]
     text = repr((
-        __version__, jax.__version__, jaxlib.__version__, jax.default_backend(), tile,
-        sorted(static.items()), avals, str(tree),
+        __version__, jax.__version__, jaxlib.__version__, jax.default_backend(), impl.__name__,
+        tile, sorted(static.items()), avals, str(tree),
     ))  # fmt: skip
     return hashlib.sha256(text.encode()).hexdigest()[:40]
 
@@ -80,7 +80,7 @@ def tile_call(
     no stable name."""
     if _FOLDER is None or any(callable(v) for v in static.values()):
         return None
-    name = _name(args, tile, static)
+    name = _name(impl, args, tile, static)
     loaded = (name, tuple(sorted((compiler_options or {}).items())))
     if loaded in _LOADED:
         return _LOADED[loaded]

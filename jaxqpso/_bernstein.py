@@ -28,6 +28,8 @@ array argument.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import functools
 from math import comb
 
@@ -197,33 +199,63 @@ def basis_values(n: int, tau: jax.Array) -> jax.Array:
         binom = _binomials(n).astype(x.dtype)
         return jnp.asarray(np.stack([binom[k] * up[k] * down[n - k] for k in range(n + 1)]))
     binom = jnp.asarray(_binomials(n), tau.dtype).reshape((n + 1,) + (1,) * tau.ndim)
-    both = _powers(n, jnp.stack([tau, 1.0 - tau]))  # (n + 1, 2, ...): one kernel for both
+    # (n + 1, 2, ...): both in one kernel
+    both = _powers(n, jnp.stack([tau, 1.0 - tau]), _CHAINED.get())
     return binom * both[:, 0] * both[::-1, 1]
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _powers(n: int, x: jax.Array) -> jax.Array:
+# Whether `basis_values` traces its powers as a chain of products (`chained_powers`).
+_CHAINED = contextvars.ContextVar("jaxqpso_chained_powers", default=False)
+
+
+@contextlib.contextmanager
+def chained_powers():
+    """Trace `basis_values` with its powers as a chain of n products, not one masked product
+    reduction: the same bits (tests/test_bernstein.py), for XLA:CPU's legacy emitters.
+
+    Those emitters run the reduction over the masked factors slowly at a few segments (19
+    candidates of 8 segments, degree 11, 40 trips of a loop, a check run: 376 against 210 us
+    with the chain), and the fusion emitters run the chain no faster (211 against 190 us) and
+    compile it longer (0.23 against 0.14 s), so the tile programmes that compile with the legacy
+    emitters (`_segment.set_quick_compile_tile`) trace the chain and all others the reduction,
+    the plain form that other backends compile."""
+    token = _CHAINED.set(True)
+    try:
+        yield
+    finally:
+        _CHAINED.reset(token)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 2))
+def _powers(n: int, x: jax.Array, chain: bool = False) -> jax.Array:
     """(n + 1, *x.shape) powers x**0 .. x**n: power k is the product over j < n of x where
     j < k and 1 elsewhere, one masked product reduction for all of them.
 
     Multiplying by 1 is exact, so each power has the bits of the Python chain x * x * ...
     (tests/test_bernstein.py), traced as n chained multiplications; here all powers are one
-    reduction over the masked factors (how XLA:CPU fuses either was not measured). A product window
+    reduction over the masked factors (`chained_powers`: how XLA:CPU's emitters run either).
+    A product window
     (`lax.reduce_window`) computes the same products in one kernel too, but XLA:CPU runs it
     as scalar loops: the exact solver, which evaluates bases in every polish step, ran ~1.5x
     slower with it (float32, 4,096 segments, 2-core CPU, check runs; the committed effect is
-    in bench/results/core_speed.md)."""
+    in bench/results/core_speed.md). With `chain` the powers are that chain of products
+    (`chained_powers`)."""
+    if chain:
+        powers = [jnp.ones_like(x), x]
+        for _ in range(2, n + 1):
+            powers.append(powers[-1] * x)
+        return jnp.stack(powers[: n + 1])
     lift = (1,) * x.ndim
     below = (np.arange(n)[None, :] < np.arange(n + 1)[:, None]).reshape((n + 1, n) + lift)
     return jnp.prod(jnp.where(below, x[None, None], jnp.ones((), x.dtype)), axis=1)
 
 
 @_powers.defjvp
-def _powers_jvp(n, primals, tangents):
+def _powers_jvp(n, chain, primals, tangents):
     """d(x**k) = k x**(k - 1) dx: the power rule, where the general derivative of `jnp.prod`
     would trace cumulative products of the masked factors into every gradient programme."""
     (x,), (dx,) = primals, tangents
-    p = _powers(n, x)
+    p = _powers(n, x, chain)
     k = jnp.arange(n + 1, dtype=x.dtype).reshape((n + 1,) + (1,) * x.ndim)
     below = jnp.concatenate([jnp.zeros((1,) + x.shape, x.dtype), p[:-1]])
     return p, k * below * dx[None]

@@ -492,8 +492,15 @@ def _tile_impl(problems, key, index_offset, objective_data, *, tile, **static):
     return _plan_tile(problems, key, index_offset, objective_data, **static)
 
 
+def _tile_impl_legacy(problems, key, index_offset, objective_data, *, tile, **static):
+    """`_tile_impl` for the legacy emitters: the Bernstein powers as chains of products, the
+    same bits (`_bernstein.chained_powers`)."""
+    with bz.chained_powers():
+        return _tile_impl(problems, key, index_offset, objective_data, tile=tile, **static)
+
+
 _tile_plain = jax.jit(_tile_impl, static_argnames=_TILE_STATIC)
-_tile_legacy = jax.jit(_tile_impl, static_argnames=_TILE_STATIC,
+_tile_legacy = jax.jit(_tile_impl_legacy, static_argnames=_TILE_STATIC,
                        compiler_options=_SWARM_CPU_OPTIONS)  # fmt: skip
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
@@ -574,7 +581,8 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     # A programme exported by an earlier process, where the CLI keeps them (_aot).
     from jaxqpso import _aot
 
-    call = _aot.tile_call(_tile_impl, options, first, tile, static)
+    impl = _tile_impl if options is None else _tile_impl_legacy
+    call = _aot.tile_call(impl, options, first, tile, static)
     if call is None:
         call = functools.partial(fn, tile=tile, **static)
     starts = list(range(0, batch, tile))

@@ -128,6 +128,38 @@ def test_max_abs_is_the_continuous_maximum(x64):
     assert np.all(got - dense <= 1e-8 * dense)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_chained_powers_trace_the_same_bits(x64, dtype):
+    """`chained_powers`, the form the tile programmes of the legacy emitters trace
+    (`_segment._tile_impl_legacy`), builds basis_values' powers as chains of products, not as
+    the masked product reduction: the same values and derivatives bit for bit, compiled with
+    either emitters, and no product reduction left in the traced programme."""
+    from jaxqpso._segment import _SWARM_CPU_OPTIONS
+
+    rng = np.random.default_rng(5)
+    tau = jnp.asarray(np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, 126)]), dtype)
+    c = jnp.asarray(rng.normal(size=12), dtype)
+
+    def value(t):
+        return jnp.sum(bz.basis_values(11, t) * c[:, None], axis=0)
+
+    def run(t):
+        return bz.basis_values(11, t), jax.grad(lambda t: value(t).sum())(t)
+
+    def traced():
+        return str(jax.make_jaxpr(lambda t: bz.basis_values(11, t))(tau))
+
+    plain = jax.jit(lambda t: run(t))(tau)
+    assert "reduce_prod" in traced()
+    for options in (None, _SWARM_CPU_OPTIONS):
+        with bz.chained_powers():
+            assert "reduce_prod" not in traced()
+            chained = jax.jit(lambda t: run(t), compiler_options=options)(tau)
+        for a, b in zip(plain, chained, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert "reduce_prod" in traced()  # the context is left
+
+
 def test_evaluate_is_jittable_and_broadcasts_times():
     prob = SegmentProblem(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, jnp.array([1.0, 2.0]), 10.0, 10.0, 100.0)
     coeffs = bz.quintic_coeffs(prob.broadcast())
