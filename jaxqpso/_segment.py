@@ -457,10 +457,12 @@ def set_quick_compile_tile(max_tile: int) -> int:
     CPU; returns the previous setting (default 8; 0: none).
 
     A small batch's first call is mostly XLA's compilation of its tile programme. With
-    XLA:CPU's legacy emitters it compiles a fifth to a third faster (10 segments, fresh
-    processes: 6.3 against 8.0 s, half the peak memory), and the calls of a tile of 8 run about
-    30 % slower (a tile of 1: about as fast); from a tile of 64 segments the fusion emitters'
-    faster calls win (a check run: 56 against 36 ms per call, compile 7.8 against 11.6 s). So by
+    XLA:CPU's legacy emitters it compiles a sixth to a third faster (10 segments, fresh
+    processes: 7.5 against 8.8 s, half the peak memory), and these programmes trace the
+    Bernstein powers as chains of products (`_bernstein.chained_powers`), with which their
+    calls run about as fast (10 segments: 14.1 against 15.9 ms; 32: 22.3 against 18.6 ms; one
+    segment: 1.67 against 1.69 ms); from a tile of 64 segments the fusion emitters' faster
+    calls win (a check run: 56 against 36 ms per call, compile 7.8 against 11.6 s). So by
     default the tiles of 1 and 8 segments (`default_tile`: one segment, and batches of up to
     32 on two cores) compile with the legacy emitters, and larger tiles with the fusion
     emitters (solver="swarm" uses the legacy ones in every tile). The measured trade, on a
@@ -469,8 +471,8 @@ def set_quick_compile_tile(max_tile: int) -> int:
     trade a slower first call for faster calls.
 
     Plans of one tile size are the same with either emitters to the rounding of another
-    programme: on 1,000 problems in tiles of 8 the coefficients were the same bits and the
-    certified peaks agreed to 1.9e-7 (float32) and 2.2e-16 (float64). Only the CPU backend's tile
+    programme: on 1,000 problems in tiles of 8 the verdicts were the same and the certified
+    peaks agreed to 3.7e-7 (float32) and 1.3e-12 (float64). Only the CPU backend's tile
     programmes are affected; inside a caller's `jax.jit` the caller's compiler options apply.
 
     >>> previous = set_quick_compile_tile(0)
@@ -776,10 +778,10 @@ MAX_TILE = 512
 
 # Relative time of one call of the tile programme of 8, 64 and 512 segments on the CPU (float32,
 # defaults, 2-core CPU, one thread per tile): about 12, 25-30 and 170-185 ms per round of
-# calls when they were set; since the tiles of 8 compile quick (`set_quick_compile_tile`),
-# about 19-21, 28-32 and 181-205 ms, and the costs still pick the fastest tile at every
-# measured size but 32 segments, where the two tie (33.0 ms in tiles of 8, 32.7 in one of 64;
-# bench/results/tile_choice.md).
+# calls when they were set. Since the tiles of 8 compile quick (`set_quick_compile_tile`),
+# on a faster spell: about 10.5, 18-25 and 140-175 ms, and the tiles of 8 were faster than a
+# tile of 64 up to 64 segments (48: 20.1 against 22.9 ms; 64: 24.3 against 25.5 ms), where the
+# costs pick the tile of 64 from 33 segments (bench/results/tile_choice.md; not retuned yet).
 _TILE_COST = {8: 1.0, 64: 2.5, 512: 15.0}
 
 
@@ -799,13 +801,14 @@ def default_tile(batch: int, workers: int | None = None) -> int:
     tile programme costs (`_TILE_COST`, measured; ties go to the larger tile). Small tiles keep
     every core busy on small batches, the tile of 512 plans most segments per core-second
     (float32, 4,096 segments, 2-core CPU: 3.0k segments/s at tile 128, 3.8k at 512, 3.2k at
-    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 19.1 against 28.2 ms in
-    one tile of 64; 32 segments: 33.0 against 32.7 ms, a tie), 33-640 in tiles of 64 (48
-    segments: 31.4 against 39.4 ms in tiles of 8; 512: 147 against 205 ms in one tile of 512),
-    more in tiles of 512 (1,024: 234 against 279 ms in tiles of 64; `python
-    bench/tile_choice.py`, `bench/results/tile_choice.md`). The tiles of 1 and 8 compile quick
-    on the CPU, with slower calls (`set_quick_compile_tile`). On other backends, whose tiles
-    run in turn, and with `workers=0`, the smallest of 8, 64 and 512 that holds the batch.
+    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 10.5 against 18.4 ms in
+    one tile of 64; 32 segments: 16.3 against 22.1 ms), 33-640 in tiles of 64 (512 segments:
+    102 against 140 ms in one tile of 512; at 48 and 64 segments the tiles of 8 were faster,
+    20.1 against 22.9 and 24.3 against 25.5 ms, a crossover the costs place early), more in
+    tiles of 512 (1,024: 175 against 195 ms in tiles of 64; `python bench/tile_choice.py`,
+    `bench/results/tile_choice.md`). The tiles of 1 and 8 compile quick on the CPU
+    (`set_quick_compile_tile`). On other backends, whose tiles run in turn, and with
+    `workers=0`, the smallest of 8, 64 and 512 that holds the batch.
 
     A call of one segment is mostly the fixed cost of the programme's loop trips, and a
     programme of one row runs them faster than one of two rows (likely as XLA can drop a
