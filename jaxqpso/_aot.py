@@ -28,7 +28,7 @@ from typing import Any
 import jax
 
 _FOLDER: str | None = None
-_LOADED: dict[tuple, Callable] = {}  # (name, compiler options) -> call
+_LOADED: dict[str, Callable] = {}
 _UNEXPORTABLE: set[str] = set()
 _REGISTERED = False
 
@@ -58,7 +58,9 @@ def _register() -> None:
     _REGISTERED = True
 
 
-def _name(impl: Callable, args: tuple, tile: int, static: dict) -> str:
+def _name(impl: Callable, options: dict | None, args: tuple, tile: int, static: dict) -> str:
+    """The file and cache name of a tile programme: what it traces (`impl`, the statics, the
+    argument types), the compiler options of its call, and the versions."""
     import jaxlib
 
     from jaxqpso import __version__
@@ -67,7 +69,7 @@ def _name(impl: Callable, args: tuple, tile: int, static: dict) -> str:
     avals = [(tuple(x.shape), str(x.dtype)) for x in leaves]
     text = repr((
         __version__, jax.__version__, jaxlib.__version__, jax.default_backend(), impl.__name__,
-        tile, sorted(static.items()), avals, str(tree),
+        sorted((options or {}).items()), tile, sorted(static.items()), avals, str(tree),
     ))  # fmt: skip
     return hashlib.sha256(text.encode()).hexdigest()[:40]
 
@@ -80,10 +82,9 @@ def tile_call(
     no stable name."""
     if _FOLDER is None or any(callable(v) for v in static.values()):
         return None
-    name = _name(impl, args, tile, static)
-    loaded = (name, tuple(sorted((compiler_options or {}).items())))
-    if loaded in _LOADED:
-        return _LOADED[loaded]
+    name = _name(impl, compiler_options, args, tile, static)
+    if name in _LOADED:
+        return _LOADED[name]
     if name in _UNEXPORTABLE:
         return None
     from jax import export
@@ -113,5 +114,5 @@ def tile_call(
         except Exception:  # an unwritable cache, or a tree jax.export cannot serialize
             pass  # plan with the exported programme, without keeping it
     call = jax.jit(exported.call, compiler_options=compiler_options)
-    _LOADED[loaded] = call
+    _LOADED[name] = call
     return call

@@ -211,7 +211,8 @@ _CHAINED = contextvars.ContextVar("jaxqpso_chained_powers", default=False)
 @contextlib.contextmanager
 def chained_powers():
     """Trace `basis_values` with its powers as a chain of n products, not one masked product
-    reduction: the same bits (tests/test_bernstein.py), for XLA:CPU's legacy emitters.
+    reduction: the same bits alone (tests/test_bernstein.py; in a whole programme XLA may fuse
+    the products with their neighbours otherwise), for XLA:CPU's legacy emitters.
 
     Those emitters run the reduction over the masked factors slowly at a few segments (19
     candidates of 8 segments, degree 11, 40 trips of a loop, a check run: 376 against 210 us
@@ -227,7 +228,7 @@ def chained_powers():
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 2))
-def _powers(n: int, x: jax.Array, chain: bool = False) -> jax.Array:
+def _powers(n: int, x: jax.Array, chain: bool) -> jax.Array:
     """(n + 1, *x.shape) powers x**0 .. x**n: power k is the product over j < n of x where
     j < k and 1 elsewhere, one masked product reduction for all of them.
 

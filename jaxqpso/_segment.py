@@ -448,7 +448,7 @@ def _plan_flat_impl(
 #
 # The tiles of up to `_QUICK_TILE` segments (a single segment, and a batch of up to 32 on two
 # cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`).
-_SWARM_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _QUICK_TILE = 8
 
 
@@ -460,9 +460,10 @@ def set_quick_compile_tile(max_tile: int) -> int:
     XLA:CPU's legacy emitters it compiles a sixth to a third faster (10 segments, fresh
     processes: 7.5 against 8.8 s, half the peak memory), and these programmes trace the
     Bernstein powers as chains of products (`_bernstein.chained_powers`), with which their
-    calls run about as fast (10 segments: 14.1 against 15.9 ms; 32: 22.3 against 18.6 ms; one
-    segment: 1.67 against 1.69 ms); from a tile of 64 segments the fusion emitters' faster
-    calls win (a check run: 56 against 36 ms per call, compile 7.8 against 11.6 s). So by
+    calls take within a fifth of the time (10 segments: 14.1 against 15.9 ms; 32: 22.3
+    against 18.6 ms; one segment: 1.67 against 1.69 ms); from a tile of 64 segments the fusion
+    emitters' faster calls win (a check run before the chained powers: 56 against 36 ms per
+    call, compile 7.8 against 11.6 s). So by
     default the tiles of 1 and 8 segments (`default_tile`: one segment, and batches of up to
     32 on two cores) compile with the legacy emitters, and larger tiles with the fusion
     emitters (solver="swarm" uses the legacy ones in every tile). The measured trade, on a
@@ -495,21 +496,23 @@ def _tile_impl(problems, key, index_offset, objective_data, *, tile, **static):
 
 
 def _tile_impl_legacy(problems, key, index_offset, objective_data, *, tile, **static):
-    """`_tile_impl` for the legacy emitters: the Bernstein powers as chains of products, the
-    same bits (`_bernstein.chained_powers`)."""
+    """`_tile_impl` for the legacy emitters: the Bernstein powers as chains of products
+    (`_bernstein.chained_powers`). The same bits alone; in the whole programme the products
+    fuse with their neighbours otherwise, so plans agree with `_tile_impl`'s to rounding
+    (bench/results/quick_compile.md, bitwise_4428aac.md)."""
     with bz.chained_powers():
         return _tile_impl(problems, key, index_offset, objective_data, tile=tile, **static)
 
 
 _tile_plain = jax.jit(_tile_impl, static_argnames=_TILE_STATIC)
 _tile_legacy = jax.jit(_tile_impl_legacy, static_argnames=_TILE_STATIC,
-                       compiler_options=_SWARM_CPU_OPTIONS)  # fmt: skip
+                       compiler_options=_LEGACY_CPU_OPTIONS)  # fmt: skip
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
 
 def _cpu_options(solver: str, tile: int) -> dict | None:
-    """Compiler options of a tile programme on the CPU backend (see `_SWARM_CPU_OPTIONS`)."""
-    return _SWARM_CPU_OPTIONS if solver == "swarm" or tile <= _QUICK_TILE else None
+    """Compiler options of a tile programme on the CPU backend (see `_LEGACY_CPU_OPTIONS`)."""
+    return _LEGACY_CPU_OPTIONS if solver == "swarm" or tile <= _QUICK_TILE else None
 
 
 def _trace_context():
@@ -563,7 +566,8 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
         return _plan_flat_traced(problems, key, offset, objective_data, tile=tile, **static)
     cpu = jax.default_backend() == "cpu"
     options = _cpu_options(static["solver"], tile) if cpu else None
-    fn = _tile_plain if options is None else _tile_legacy
+    # The programme and the function it traces, for those options (`_tile_impl_legacy`).
+    fn, impl = (_tile_plain, _tile_impl) if options is None else (_tile_legacy, _tile_impl_legacy)
     batch = problems.duration.shape[0]
 
     def tile_args(start):
@@ -583,7 +587,6 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     # A programme exported by an earlier process, where the CLI keeps them (_aot).
     from jaxqpso import _aot
 
-    impl = _tile_impl if options is None else _tile_impl_legacy
     call = _aot.tile_call(impl, options, first, tile, static)
     if call is None:
         call = functools.partial(fn, tile=tile, **static)

@@ -134,7 +134,7 @@ def test_chained_powers_trace_the_same_bits(x64, dtype):
     (`_segment._tile_impl_legacy`), builds basis_values' powers as chains of products, not as
     the masked product reduction: the same values and derivatives bit for bit, compiled with
     either emitters, and no product reduction left in the traced programme."""
-    from jaxqpso._segment import _SWARM_CPU_OPTIONS
+    from jaxqpso._segment import _LEGACY_CPU_OPTIONS
 
     rng = np.random.default_rng(5)
     tau = jnp.asarray(np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, 126)]), dtype)
@@ -151,7 +151,7 @@ def test_chained_powers_trace_the_same_bits(x64, dtype):
 
     plain = jax.jit(lambda t: run(t))(tau)
     assert "reduce_prod" in traced()
-    for options in (None, _SWARM_CPU_OPTIONS):
+    for options in (None, _LEGACY_CPU_OPTIONS):
         with bz.chained_powers():
             assert "reduce_prod" not in traced()
             chained = jax.jit(lambda t: run(t), compiler_options=options)(tau)

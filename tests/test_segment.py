@@ -291,7 +291,7 @@ def test_quick_compile_tile_picks_the_emitters_per_tile():
     programmes compile without the CPU options)."""
     from jaxqpso import _segment, set_quick_compile_tile
 
-    legacy = _segment._SWARM_CPU_OPTIONS
+    legacy = _segment._LEGACY_CPU_OPTIONS
     assert legacy == {"xla_cpu_use_fusion_emitters": False}
     assert [_segment._cpu_options("swarm+exact", t) for t in (1, 8, 64, 512)] == [
         legacy, legacy, None, None]  # fmt: skip
