@@ -99,13 +99,19 @@ def lp_set():
     return ps, sols
 
 
-def test_exact_solver_matches_the_dense_lp(x64, lp_set):
+@pytest.mark.parametrize("newton_steps", [None, 0])
+def test_exact_solver_matches_the_dense_lp(x64, lp_set, newton_steps):
     """Degree 10, float64, solver="exact": no false claim (dense excess <= 1e-9 wherever
     feasible), every problem the dense LP solves with a 0.5 % margin is certified, and the
-    certified peak is within 5e-4 of the LP optimum at the median and 5e-3 at the maximum."""
+    certified peak is within 5e-4 of the LP optimum at the median and 5e-3 at the maximum.
+    With `newton_steps=0` (no Newton finish: the refined exchange's x, `_exchange._finish`)
+    the same holds."""
+    from jaxqpso import ExchangeSettings
+
     ps, sols = lp_set
+    exact = ExchangeSettings() if newton_steps is None else ExchangeSettings(newton_steps=0)
     plan = plan_segments(_problem(ps, jnp.float64), key=jax.random.key(0), solver="exact",
-                         tile=TILE_F64)
+                         tile=TILE_F64, exact=exact)
     feasible = np.asarray(plan.feasible)
     chk = reference.dense_check(ps, np.asarray(plan.coeffs), 20001)
     assert np.all(chk.max_violation[feasible] <= 1e-9)
