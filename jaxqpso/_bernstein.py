@@ -28,8 +28,6 @@ array argument.
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
 import functools
 from math import comb
 
@@ -37,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxqpso import _kernels as kn
 from jaxqpso._problem import SegmentProblem, float_dtype
 
 # ---------------------------------------------------------------------------------------------
@@ -200,31 +199,8 @@ def basis_values(n: int, tau: jax.Array) -> jax.Array:
         return jnp.asarray(np.stack([binom[k] * up[k] * down[n - k] for k in range(n + 1)]))
     binom = jnp.asarray(_binomials(n), tau.dtype).reshape((n + 1,) + (1,) * tau.ndim)
     # (n + 1, 2, ...): both in one kernel
-    both = _powers(n, jnp.stack([tau, 1.0 - tau]), _CHAINED.get())
+    both = _powers(n, jnp.stack([tau, 1.0 - tau]), kn.cpu_forms_active())
     return binom * both[:, 0] * both[::-1, 1]
-
-
-# Whether `basis_values` traces its powers as a chain of products (`chained_powers`).
-_CHAINED = contextvars.ContextVar("jaxqpso_chained_powers", default=False)
-
-
-@contextlib.contextmanager
-def chained_powers():
-    """Trace `basis_values` with its powers as a chain of n products, not one masked product
-    reduction: the same bits alone (tests/test_bernstein.py; in a whole programme XLA may fuse
-    the products with their neighbours otherwise), for XLA:CPU's legacy emitters.
-
-    Those emitters run the reduction over the masked factors slowly at a few segments (19
-    candidates of 8 segments, degree 11, 40 trips of a loop, a check run: 376 against 210 us
-    with the chain), and the fusion emitters run the chain no faster (211 against 190 us) and
-    compile it longer (0.23 against 0.14 s), so the tile programmes that compile with the legacy
-    emitters (`_segment.set_quick_compile_tile`) trace the chain and all others the reduction,
-    the plain form that other backends compile."""
-    token = _CHAINED.set(True)
-    try:
-        yield
-    finally:
-        _CHAINED.reset(token)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 2))
@@ -234,13 +210,18 @@ def _powers(n: int, x: jax.Array, chain: bool) -> jax.Array:
 
     Multiplying by 1 is exact, so each power has the bits of the Python chain x * x * ...
     (tests/test_bernstein.py), traced as n chained multiplications; here all powers are one
-    reduction over the masked factors (`chained_powers`: how XLA:CPU's emitters run either).
-    A product window
-    (`lax.reduce_window`) computes the same products in one kernel too, but XLA:CPU runs it
-    as scalar loops: the exact solver, which evaluates bases in every polish step, ran ~1.5x
-    slower with it (float32, 4,096 segments, 2-core CPU, check runs; the committed effect is
-    in bench/results/core_speed.md). With `chain` the powers are that chain of products
-    (`chained_powers`)."""
+    reduction over the masked factors. A product window (`lax.reduce_window`) computes the
+    same products in one kernel too, but XLA:CPU runs it as scalar loops: the exact solver,
+    which evaluates bases in every polish step, ran ~1.5x slower with it (float32, 4,096
+    segments, 2-core CPU, check runs).
+
+    With `chain` (inside `_kernels.cpu_forms`, the CPU backend's tile programmes) the powers
+    are that chain of products, the XLA:CPU form: the legacy emitters run the masked reduction
+    slowly at a few segments (19 candidates of 8 segments, degree 11, 40 trips of a loop, a
+    check run: 376 against 210 us with the chain), and with YNNPACK's fusions off
+    (`_segment._cpu_options`) the fusion emitters ran the exact solver 13 % faster with the
+    chain (4,096 segments, float32, interleaved calls of the two programmes in one process:
+    9,838 against 8,668 segments/s, a check run)."""
     if chain:
         powers = [jnp.ones_like(x), x]
         for _ in range(2, n + 1):

@@ -6,18 +6,52 @@ across segments. What remains are reductions over a short leading axis (a sum ov
 coefficients, the argmin over ~100 candidate rows) and products of per-segment matrices; this
 module names them once.
 
-Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.einsum`) on every backend. An
-earlier version traced CPU forms beside them (pairwise trees of slices, products unrolled over
-their inner dimension); with XLA:CPU's fusion emitters (jaxlib 0.10) the plain forms compile
-faster and run the exact tile faster (one profiling run, 512 segments, float32, 2-core CPU,
-not a committed benchmark: 125 ms against 168 ms, compile 7.3 s against 10.8 s; the committed
-effect on the whole planner is in bench/results/core_speed.md), so the CPU forms were removed.
+Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.einsum`). The CPU backend's tile
+programmes trace two kernels in other forms (`cpu_forms`, entered by
+`_segment._tile_impl_cpu`), each beside its plain twin, which every other programme traces
+(other backends, a caller's own `jax.jit`); tests/test_bernstein.py and tests/test_core.py
+check that the twins agree bit for bit:
+
+* `lead_argmin` (and `lead_argmax`) as two plain reductions, the minimum and then the first
+  index that attains it, where XLA:CPU (jaxlib 0.10) runs `jnp.argmin`'s variadic reduction of
+  (value, index) pairs as a scalar loop: 10 against 2.0 us for 32 rows of 64 segments, 111
+  against 20 us for 98 rows of 512 (check runs, float32, 200 trips of a loop, a cheap
+  producer fused in). In the exact solver's profile (`jax.profiler`, 4,096 segments) those
+  reductions took about a quarter of the kernel time;
+* `_bernstein.basis_values`' powers as chains of products (`_bernstein._powers`).
+
+An earlier version traced CPU forms of the sums too (pairwise trees of slices, products
+unrolled over their inner dimension); with XLA:CPU's fusion emitters the plain sums compile
+faster and run the exact tile faster (one profiling run, 512 segments, float32, 2-core CPU:
+125 ms against 168 ms, compile 7.3 s against 10.8 s), so those were removed.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import jax
 import jax.numpy as jnp
+
+# Whether kernels trace their XLA:CPU forms (`cpu_forms`), read at trace time.
+_CPU_FORMS = contextvars.ContextVar("jaxqpso_cpu_forms", default=False)
+
+
+@contextlib.contextmanager
+def cpu_forms():
+    """Trace the XLA:CPU forms of the kernels that have one (module docstring) in this block:
+    the same values bit for bit as their plain twins, faster on XLA:CPU."""
+    token = _CPU_FORMS.set(True)
+    try:
+        yield
+    finally:
+        _CPU_FORMS.reset(token)
+
+
+def cpu_forms_active() -> bool:
+    """Whether the code being traced is inside `cpu_forms`."""
+    return _CPU_FORMS.get()
 
 
 def batch_minor(fn):
@@ -53,8 +87,22 @@ def lead_min(x: jax.Array) -> jax.Array:
 
 
 def lead_argmin(x: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(minimum, first index of the minimum) over axis 0; index int32."""
+    """(minimum, first index of the minimum) over axis 0; index int32. A NaN counts as the
+    minimum (the value is then NaN and the index the first NaN's), as in `jnp.argmin`."""
+    if _CPU_FORMS.get():
+        return lead_argmin_two_pass(x)
     return jnp.min(x, axis=0), jnp.argmin(x, axis=0).astype(jnp.int32)
+
+
+def lead_argmin_two_pass(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`lead_argmin`'s XLA:CPU form (module docstring): the minimum, then the smallest index
+    whose entry equals it, or is NaN (where one is, the minimum is NaN and equals nothing), by
+    two plain reductions. The same value and index as `jnp.min` and `jnp.argmin`, ties, signed
+    zeros, infinities and NaN included (tests/test_core.py)."""
+    low = jnp.min(x, axis=0)
+    rows = jax.lax.broadcasted_iota(jnp.int32, x.shape, 0)
+    hit = (x == low[None]) | jnp.isnan(x)
+    return low, jnp.min(jnp.where(hit, rows, x.shape[0]), axis=0)
 
 
 def mv(a: jax.Array, x: jax.Array) -> jax.Array:
@@ -104,7 +152,7 @@ def solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
         aug, used, upper = carry
         col = jax.lax.dynamic_index_in_dim(aug, k, axis=1, keepdims=False)  # (n, ...)
         # Partial pivoting: the largest |entry| of column k among the rows not used yet.
-        p = jnp.argmax(jnp.where(used, -1.0, jnp.abs(col)), axis=0)  # (...)
+        _, p = lead_argmax(jnp.where(used, -1.0, jnp.abs(col)))  # (...)
         at_p = rows == p[None]
         row_p = jnp.sum(jnp.where(at_p[:, None], aug, 0.0), axis=0)  # (n + 1, ...)
         pivot = jax.lax.dynamic_index_in_dim(row_p, k, axis=0, keepdims=False)

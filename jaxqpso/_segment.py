@@ -35,6 +35,7 @@ import numpy as np
 
 from jaxqpso import _bernstein as bz
 from jaxqpso import _certificate
+from jaxqpso import _kernels as kn
 from jaxqpso._exact import MARGIN, PEAK_OBJECTIVES, exact_coeffs
 from jaxqpso._exchange import ExchangeSettings
 from jaxqpso._problem import SegmentProblem, float_dtype
@@ -435,20 +436,46 @@ def _plan_flat_impl(
     return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
 
 
-# XLA:CPU (jaxlib 0.10) runs the swarm's fitness faster with its legacy emitters than with the
-# newer fusion emitters, and the exact solve slower (profiling runs, tile of 512, float32,
-# 2-core CPU, not committed benchmarks: swarm of 16 x 50, 110 against 124 ms; exact 165
-# against 139 ms). On the CPU the tile programme of solver="swarm" is compiled with the legacy
-# ones; "swarm+exact" (a small swarm) and "exact" use the fusion emitters in tiles of more
-# than `_QUICK_TILE` segments (below). The plain
-# programme, without options, is what other backends and a caller's own `jax.jit` compile
-# (XLA takes compiler options at the top level only); both give the same plans to rounding
+# On the CPU backend every tile programme compiles with YNNPACK's fusions off
+# (`_YNN_OFF`, where this jaxlib has the option: `_ynn_off`). XLA:CPU (jaxlib 0.10) hands the
+# reductions over short leading axes that fill the exact solver (sums of products over ~10
+# slots or coefficients, batch-minor) to YNNPACK, which runs them several times slower than
+# XLA's own loops: the Newton step's 10 x 10 Hessian of 64 segments, a sum over 10 slots, took
+# 298 against 8.5 us (float32, a check run). With them off and the CPU forms
+# (`_kernels.cpu_forms`) the exact mode planned 4,096 segments 1.5x faster than with the CPU
+# forms alone, and those 1.3x faster than the plain programme (interleaved calls in one
+# process, check runs; the committed figures are in bench/results/core_speed.md). The plans
+# differ from the plain programme's at the rounding (README, "Throughput, compilation and
+# memory").
+#
+# XLA:CPU runs the swarm's fitness faster with its legacy emitters than with the newer
+# fusion emitters, and the exact solve slower (profiling runs, tile of 512, float32, 2-core
+# CPU, not committed benchmarks: swarm of 16 x 50, 110 against 124 ms; exact 165 against 139
+# ms). On the CPU the tile programme of solver="swarm" is compiled with the legacy ones;
+# "swarm+exact" (a small swarm) and "exact" use the fusion emitters in tiles of more than
+# `_QUICK_TILE` segments (below). The plain programme, without options and without the CPU
+# forms, is what other backends and a caller's own `jax.jit` compile (XLA takes compiler
+# options at the top level only); both give the same plans to rounding
 # (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two, and
 # tests/test_core.py the exact solve's under jit, vmap and scan).
 #
 # The tiles of up to `_QUICK_TILE` segments (a single segment, and a batch of up to 32 on two
 # cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`).
 _LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_YNN_OFF = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+@functools.cache
+def _ynn_off() -> dict:
+    """`_YNN_OFF` where this jaxlib's CPU compiler takes the option, else {} (one trivial
+    compilation, once per process)."""
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=_YNN_OFF).lower(np.float32(0)).compile()
+    except Exception:  # a jaxlib without YNNPACK fusions, or with the option renamed
+        return {}
+    return dict(_YNN_OFF)
+
+
 _QUICK_TILE = 8
 
 
@@ -459,7 +486,7 @@ def set_quick_compile_tile(max_tile: int) -> int:
     A small batch's first call is mostly XLA's compilation of its tile programme. With
     XLA:CPU's legacy emitters it compiles a sixth to a third faster (10 segments, fresh
     processes: 7.5 against 8.8 s, half the peak memory), and these programmes trace the
-    Bernstein powers as chains of products (`_bernstein.chained_powers`), with which their
+    Bernstein powers as chains of products (`_kernels.cpu_forms`), with which their
     calls take within a fifth of the time (10 segments: 14.1 against 15.9 ms; 32: 22.3
     against 18.6 ms; one segment: 1.67 against 1.69 ms); from a tile of 64 segments the fusion
     emitters' faster calls win (a check run before the chained powers: 56 against 36 ms per
@@ -495,24 +522,31 @@ def _tile_impl(problems, key, index_offset, objective_data, *, tile, **static):
     return _plan_tile(problems, key, index_offset, objective_data, **static)
 
 
-def _tile_impl_legacy(problems, key, index_offset, objective_data, *, tile, **static):
-    """`_tile_impl` for the legacy emitters: the Bernstein powers as chains of products
-    (`_bernstein.chained_powers`). The same bits alone; in the whole programme the products
-    fuse with their neighbours otherwise, so plans agree with `_tile_impl`'s to rounding
-    (bench/results/quick_compile.md, bitwise_4428aac.md)."""
-    with bz.chained_powers():
+def _tile_impl_cpu(problems, key, index_offset, objective_data, *, tile, **static):
+    """`_tile_impl` with the kernels' XLA:CPU forms (`_kernels.cpu_forms`: the two-pass argmin,
+    the Bernstein powers as chains of products). Each form gives its plain twin's bits alone;
+    in a whole programme XLA fuses them with their neighbours otherwise, so the plans agree
+    with `_tile_impl`'s to rounding (README, "Throughput, compilation and memory")."""
+    with kn.cpu_forms():
         return _tile_impl(problems, key, index_offset, objective_data, tile=tile, **static)
 
 
 _tile_plain = jax.jit(_tile_impl, static_argnames=_TILE_STATIC)
-_tile_legacy = jax.jit(_tile_impl_legacy, static_argnames=_TILE_STATIC,
-                       compiler_options=_LEGACY_CPU_OPTIONS)  # fmt: skip
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
 
-def _cpu_options(solver: str, tile: int) -> dict | None:
-    """Compiler options of a tile programme on the CPU backend (see `_LEGACY_CPU_OPTIONS`)."""
-    return _LEGACY_CPU_OPTIONS if solver == "swarm" or tile <= _QUICK_TILE else None
+@functools.cache
+def _tile_cpu(options: tuple):
+    """The jitted CPU tile programme compiled with `options` (sorted (name, value) pairs)."""
+    return jax.jit(_tile_impl_cpu, static_argnames=_TILE_STATIC, compiler_options=dict(options))
+
+
+def _cpu_options(solver: str, tile: int) -> dict:
+    """Compiler options of a tile programme on the CPU backend: YNNPACK's fusions off
+    (`_ynn_off`), and the legacy emitters for the swarm and the quick tiles
+    (`_LEGACY_CPU_OPTIONS`)."""
+    legacy = solver == "swarm" or tile <= _QUICK_TILE
+    return {**_ynn_off(), **(_LEGACY_CPU_OPTIONS if legacy else {})}
 
 
 def _trace_context():
@@ -532,8 +566,8 @@ def _signature(args, options, tile: int, static: dict):
     """What a tile programme is compiled for: its options, statics and argument types."""
     leaves, tree = jax.tree_util.tree_flatten(args)
     avals = tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
-    return (options is None, jax.default_backend(), tile, tuple(sorted(static.items())), tree,
-            avals)  # fmt: skip
+    opts = None if options is None else tuple(sorted(options.items()))
+    return (opts, jax.default_backend(), tile, tuple(sorted(static.items())), tree, avals)
 
 
 def _tile_workers(count: int) -> int:
@@ -566,8 +600,11 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
         return _plan_flat_traced(problems, key, offset, objective_data, tile=tile, **static)
     cpu = jax.default_backend() == "cpu"
     options = _cpu_options(static["solver"], tile) if cpu else None
-    # The programme and the function it traces, for those options (`_tile_impl_legacy`).
-    fn, impl = (_tile_plain, _tile_impl) if options is None else (_tile_legacy, _tile_impl_legacy)
+    # The programme and the function it traces, for those options (`_tile_impl_cpu`).
+    if options is None:
+        fn, impl = _tile_plain, _tile_impl
+    else:
+        fn, impl = _tile_cpu(tuple(sorted(options.items()))), _tile_impl_cpu
     batch = problems.duration.shape[0]
 
     def tile_args(start):

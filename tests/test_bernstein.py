@@ -130,11 +130,12 @@ def test_max_abs_is_the_continuous_maximum(x64):
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_chained_powers_trace_the_same_bits(x64, dtype):
-    """`chained_powers`, the form the tile programmes of the legacy emitters trace
-    (`_segment._tile_impl_legacy`), builds basis_values' powers as chains of products, not as
-    the masked product reduction: the same values and derivatives bit for bit, compiled with
-    either emitters, and no product reduction left in the traced programme."""
-    from jaxqpso._segment import _LEGACY_CPU_OPTIONS
+    """Inside `_kernels.cpu_forms` (the CPU backend's tile programmes, `_segment._tile_impl_cpu`)
+    basis_values builds its powers as chains of products, not as the masked product reduction:
+    the same values and derivatives bit for bit, compiled with every set of CPU options the
+    tile programmes use, and no product reduction left in the traced programme."""
+    from jaxqpso import _kernels as kn
+    from jaxqpso._segment import _cpu_options
 
     rng = np.random.default_rng(5)
     tau = jnp.asarray(np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, 126)]), dtype)
@@ -151,8 +152,8 @@ def test_chained_powers_trace_the_same_bits(x64, dtype):
 
     plain = jax.jit(lambda t: run(t))(tau)
     assert "reduce_prod" in traced()
-    for options in (None, _LEGACY_CPU_OPTIONS):
-        with bz.chained_powers():
+    for options in (None, _cpu_options("exact", 512), _cpu_options("exact", 8)):
+        with kn.cpu_forms():
             assert "reduce_prod" not in traced()
             chained = jax.jit(lambda t: run(t), compiler_options=options)(tau)
         for a, b in zip(plain, chained, strict=True):

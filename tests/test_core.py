@@ -88,6 +88,45 @@ def test_batch_minor_kernels_match_numpy(x64):
         np.testing.assert_allclose(g, w, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_two_pass_argmin_is_the_argmin_bit_for_bit(x64, dtype):
+    """`lead_argmin`'s XLA:CPU form (inside `kn.cpu_forms`, the CPU tile programmes) against its
+    plain twin, `jnp.min` and `jnp.argmin`: the same value and index, compiled with each set of
+    CPU options the tile programmes use, on ties, signed zeros, infinities and NaN (the first
+    NaN wins, as in `jnp.argmin`), and likewise `lead_argmax`."""
+    from jaxqpso._segment import _cpu_options
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(21, 3, 64)).astype(dtype)
+    x[:, 0, 1] = x[:, 0, 1].min()  # all tied: index 0
+    x[[2, 7], 0, 2] = -5.0  # a tie: index 2
+    x[:, 0, 3] = 0.0
+    x[5, 0, 3] = -0.0  # a signed zero ties with +0: index 0, as in jnp.argmin
+    x[:, 0, 4] = np.inf
+    x[9, 0, 5] = -np.inf
+    x[[4, 11], 0, 6] = np.nan  # the first NaN: index 4, value NaN
+    x[:, 0, 7] = np.nan
+    x[[0, 20], 1, 8] = x[:, 1, 8].min() - 1.0  # the first and last rows tie: index 0
+    xs = jnp.asarray(x)
+    want_value, want_index = np.asarray(jnp.min(xs, axis=0)), np.asarray(jnp.argmin(xs, axis=0))
+    assert want_index[0, 2] == 2 and want_index[0, 6] == 4 and np.isnan(want_value[0, 6])
+    for options in (None, _cpu_options("exact", 512), _cpu_options("exact", 8)):
+        for fn, sign in ((kn.lead_argmin, 1.0), (kn.lead_argmax, -1.0)):
+            plain = jax.jit(lambda a, fn=fn: fn(a), compiler_options=options)(sign * xs)
+
+            def cpu(a, fn=fn):
+                with kn.cpu_forms():
+                    return fn(a)
+
+            assert "argmin" not in str(jax.make_jaxpr(cpu)(xs))
+            got = jax.jit(cpu, compiler_options=options)(sign * xs)
+            for a, b in zip(plain, got, strict=True):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            np.testing.assert_array_equal(np.asarray(got[1]), want_index)
+            np.testing.assert_array_equal(sign * np.asarray(got[0]), want_value)
+            assert got[1].dtype == jnp.int32
+
+
 # --------------------------------------------------------------------------- exact solver
 
 

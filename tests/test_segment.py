@@ -287,21 +287,23 @@ def test_many_tiles_join_into_the_rows_of_one_concatenation():
 
 def test_quick_compile_tile_picks_the_emitters_per_tile():
     """The CPU compiler options of each tile programme (no compilation here; the plans of the
-    two emitters are compared under jit, vmap and scan in tests/test_core.py, whose traced
-    programmes compile without the CPU options)."""
+    CPU programmes and the plain one are compared under jit, vmap and scan in
+    tests/test_core.py, whose traced programmes compile without the CPU options)."""
     from jaxqpso import _segment, set_quick_compile_tile
 
-    legacy = _segment._LEGACY_CPU_OPTIONS
-    assert legacy == {"xla_cpu_use_fusion_emitters": False}
+    assert _segment._LEGACY_CPU_OPTIONS == {"xla_cpu_use_fusion_emitters": False}
+    ynn = _segment._ynn_off()
+    assert ynn in ({}, {"xla_cpu_experimental_ynn_fusion_type": ""})
+    legacy = {**ynn, **_segment._LEGACY_CPU_OPTIONS}
     assert [_segment._cpu_options("swarm+exact", t) for t in (1, 8, 64, 512)] == [
-        legacy, legacy, None, None]  # fmt: skip
+        legacy, legacy, ynn, ynn]  # fmt: skip
     assert _segment._cpu_options("exact", 8) == legacy
     assert _segment._cpu_options("swarm", 512) == legacy
     previous = set_quick_compile_tile(0)
     try:
         assert previous == 8
-        assert _segment._cpu_options("swarm+exact", 1) is None
-        assert _segment._cpu_options("exact", 8) is None
+        assert _segment._cpu_options("swarm+exact", 1) == ynn
+        assert _segment._cpu_options("exact", 8) == ynn
         assert _segment._cpu_options("swarm", 8) == legacy  # the swarm alone: legacy everywhere
         assert set_quick_compile_tile(64) == 0
         assert _segment._cpu_options("exact", 64) == legacy
