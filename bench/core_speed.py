@@ -12,7 +12,9 @@ Each measurement runs in a fresh process (compile time and peak RSS are per proc
   problem); the best of 3 processes; beside it, in the same process and interleaved, the
   median of 50 calls that make a fresh key each, and of 50 calls in a tile of 8;
 * `jax.grad` of the summed certified peak over 1,000 plans (float64, solver="exact") against
-  planning them (best of 3 each).
+  planning them inside the same kind of jit (best of 3 each; both compile the plain tile
+  programme inside the caller's jit), and against planning them by a direct call (the CPU
+  tile programmes, `_segment._cpu_options`).
 
 Usage: python bench/core_speed.py [--batch 10000] [--baseline REV]
 Writes bench/results/core_speed.json and core_speed.md. With `--baseline REV` the throughput,
@@ -161,7 +163,16 @@ def task_gradient(batch):
     jax.block_until_ready(grad(prob.p1))
     t_plan = _best(lambda: jax.block_until_ready(plan(prob.p1)))
     t_grad = _best(lambda: jax.block_until_ready(grad(prob.p1)))
-    return {"batch": batch, "plan_s": t_plan, "grad_s": t_grad, "ratio": t_grad / t_plan}
+    # The same plans by a direct call (the CPU tile programmes, `_segment._cpu_options`),
+    # where `plan` compiles them inside this jit (the plain programme, as `grad` does).
+    def direct():
+        return jax.block_until_ready(plan_segments(
+            prob, key=jax.random.key(0), solver="exact", check=False).peak_acceleration)
+
+    direct()
+    t_direct = _best(direct)
+    return {"batch": batch, "plan_s": t_plan, "grad_s": t_grad, "ratio": t_grad / t_plan,
+            "plan_direct_s": t_direct, "ratio_direct": t_grad / t_direct}
 
 
 def _sub(name, *args, tree=None):
@@ -274,7 +285,8 @@ def main():
         f"the same process, with a fresh key per call: "
         f"{res['latency']['one_segment_fresh_key_ms_median']:.2f} ms, in a tile of 8: "
         f"{res['latency']['one_segment_tile8_ms_median']:.2f} ms).",
-        f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them.",
+        f"Gradient over 1,000 plans (float64): {res['gradient']['ratio']:.2f} x planning them "
+        f"inside the same jit ({res['gradient']['ratio_direct']:.2f} x a direct call's plans).",
     ]
     if args.baseline:
         base = res["baseline"]
