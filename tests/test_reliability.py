@@ -158,7 +158,10 @@ def test_plan_path_bad_input_names_field_and_index(no_compile, kwargs, match):
 
 def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free(exact_in_jit):
     """Under jax.jit values cannot be checked: invalid rows give feasible=False, zero coeffs and
-    an infinite violation; no output is NaN, and the valid rows are those planned outside jit."""
+    an infinite violation; no output is NaN; the valid rows are bit for bit those of the same
+    programme without the invalid neighbours, and their certified peaks those of a direct call
+    (the CPU tile programme, whose rounding differs: the float32 coefficients of Table 1's
+    optimum moved by 6e-5 relative in one of them) to 1e-5."""
     rows = [dict(TABLE1) for _ in range(8)]
     rows[1]["v0"] = np.nan
     rows[2]["duration"] = -6.0
@@ -177,8 +180,11 @@ def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free(exact_in_jit):
     assert np.all(plan.coeffs[1:7] == 0) and np.all(np.isinf(plan.max_violation[1:7]))
     assert np.all(np.isfinite(plan.coeffs))
     # Row independence: an invalid neighbour changes nothing in a valid row (same index, key).
-    clean = host(plan_segments(problem_of([TABLE1] * 8), key=jax.random.key(0), **kw))
-    np.testing.assert_allclose(plan.coeffs[[0, 7]], clean.coeffs[[0, 7]], rtol=1e-5, atol=1e-3)
+    clean = host(exact_in_jit(problem_of([TABLE1] * 8), jax.random.key(0)))
+    np.testing.assert_array_equal(plan.coeffs[[0, 7]], clean.coeffs[[0, 7]])
+    direct = host(plan_segments(problem_of([TABLE1] * 8), key=jax.random.key(0), **kw))
+    np.testing.assert_allclose(plan.peak_acceleration[[0, 7]], direct.peak_acceleration[[0, 7]],
+                               rtol=1e-5)  # fmt: skip
     valid = plan._replace(coeffs=plan.coeffs[[0, 7]])
     meas = measured([rows[0], rows[7]], valid, np.float32)
     assert np.all(meas["violation"] <= reference.VIOLATION_TOL["float32"])
