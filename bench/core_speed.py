@@ -12,9 +12,9 @@ Each measurement runs in a fresh process (compile time and peak RSS are per proc
   problem); the best of 3 processes; beside it, in the same process and interleaved, the
   median of 50 calls that make a fresh key each, and of 50 calls in a tile of 8;
 * `jax.grad` of the summed certified peak over 1,000 plans (float64, solver="exact") against
-  planning them inside the same kind of jit (best of 3 each; both compile the plain tile
-  programme inside the caller's jit), and against planning them by a direct call (the CPU
-  tile programmes, `_segment._cpu_options`).
+  planning them inside the same kind of jit (best of 3 each; both jits compile with
+  `cpu_compiler_options()`, the planner inside them), and against planning them by a direct
+  call (the CPU tile programmes, `_segment._cpu_options`).
 
 Usage: python bench/core_speed.py [--batch 10000] [--baseline REV]
 Writes bench/results/core_speed.json and core_speed.md. With `--baseline REV` the throughput,
@@ -148,17 +148,18 @@ def task_gradient(batch):
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
-    from jaxqpso import plan_segments
+    from jaxqpso import cpu_compiler_options, plan_segments
 
     prob, _ = _problem(3, batch, jnp.float64)
+    options = cpu_compiler_options()  # as README advises for a caller's jit on the CPU
 
-    @jax.jit
-    def plan(p1):
+    def peak(p1):
         return plan_segments(
             prob._replace(p1=p1), key=jax.random.key(0), solver="exact", check=False
         ).peak_acceleration
 
-    grad = jax.jit(jax.grad(lambda p1: plan(p1).sum()))
+    plan = jax.jit(peak, compiler_options=options)
+    grad = jax.jit(jax.grad(lambda p1: peak(p1).sum()), compiler_options=options)
     jax.block_until_ready(plan(prob.p1))
     jax.block_until_ready(grad(prob.p1))
     t_plan = _best(lambda: jax.block_until_ready(plan(prob.p1)))

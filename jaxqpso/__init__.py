@@ -28,6 +28,7 @@ from jaxqpso._qpso import qpso
 from jaxqpso._retime import RetimedPath, retime_path
 from jaxqpso._segment import (
     SegmentPlan,
+    cpu_compiler_options,
     default_num_iters,
     default_num_particles,
     default_solver,
@@ -74,6 +75,7 @@ __all__ = [
     "check_key",
     "check_path",
     "check_segment_problem",
+    "cpu_compiler_options",
     "cubic_spline",
     "default_num_iters",
     "default_num_particles",

@@ -25,6 +25,7 @@ Whatever the solver, the returned plan's limits are proved in continuous time by
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -432,7 +433,11 @@ def _plan_flat_impl(
         return _plan_tile(prob, key, offset, data, **static)
 
     xs = (jax.tree_util.tree_map(split, problems), jax.tree_util.tree_map(split, objective_data))
-    plans = jax.lax.map(one, (*xs, offsets))
+    # Traced for the CPU backend (a caller's jit there), the kernels' CPU forms too; the
+    # caller's own compiler options apply (`cpu_compiler_options`).
+    cpu = jax.default_backend() == "cpu"
+    with kn.cpu_forms() if cpu else contextlib.nullcontext():
+        plans = jax.lax.map(one, (*xs, offsets))
     return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
 
 
@@ -454,8 +459,9 @@ def _plan_flat_impl(
 # ms). On the CPU the tile programme of solver="swarm" is compiled with the legacy ones;
 # "swarm+exact" (a small swarm) and "exact" use the fusion emitters in tiles of more than
 # `_QUICK_TILE` segments (below). The plain programme, without options and without the CPU
-# forms, is what other backends and a caller's own `jax.jit` compile (XLA takes compiler
-# options at the top level only); both give the same plans to rounding
+# forms, is what other backends compile; a caller's own `jax.jit` on the CPU traces the CPU
+# forms and compiles with the caller's options (XLA takes compiler options at the top level
+# only: `cpu_compiler_options`); all give the same plans to rounding
 # (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two, and
 # tests/test_core.py the exact solve's under jit, vmap and scan).
 #
@@ -539,6 +545,23 @@ _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 def _tile_cpu(options: tuple):
     """The jitted CPU tile programme compiled with `options` (sorted (name, value) pairs)."""
     return jax.jit(_tile_impl_cpu, static_argnames=_TILE_STATIC, compiler_options=dict(options))
+
+
+def cpu_compiler_options() -> dict:
+    """XLA compiler options for a caller's own `jax.jit` of code that plans on the CPU:
+    YNNPACK's fusions off, as in this package's CPU tile programmes (where this jaxlib has the
+    option; {} otherwise, and on other backends).
+
+    Inside a caller's `jax.jit` (or `jax.grad`, `jax.vmap`) the planner compiles as part of
+    the caller's programme, which XLA compiles with the caller's options only. On XLA:CPU
+    (jaxlib 0.10) the exact solver ran 1.5x faster with these (README, "Throughput,
+    compilation and memory"):
+
+    >>> import jax
+    >>> options = cpu_compiler_options()
+    >>> planned = jax.jit(lambda p, k: plan_segments(p, key=k), compiler_options=options)
+    """
+    return dict(_ynn_off()) if jax.default_backend() == "cpu" else {}
 
 
 def _cpu_options(solver: str, tile: int) -> dict:

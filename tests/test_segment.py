@@ -198,6 +198,29 @@ def test_batch_shapes_jit_and_no_retrace():
     np.testing.assert_allclose(np.asarray(first), np.asarray(plan.peak_acceleration), rtol=1e-5)
 
 
+def test_a_callers_jit_on_the_cpu_traces_the_cpu_forms_and_takes_the_options():
+    """Inside a caller's jit on the CPU the planner traces the kernels' CPU forms (no variadic
+    argmin left in the programme), and `cpu_compiler_options` are the tile programmes' YNNPACK
+    setting; a jit compiled with them plans what a direct call plans, to the rounding of
+    another programme (certified peaks 1e-4, float32, the same verdicts)."""
+    from jaxqpso import _segment, cpu_compiler_options, reference
+
+    assert cpu_compiler_options() == _segment._ynn_off()
+    ps = reference.random_problems(4, 8)
+    prob = SegmentProblem(*(jnp.asarray(ps[f], jnp.float32) for f in reference.FIELDS))
+    kw = dict(solver="exact", tile=8, check=False)
+
+    def plan(p, key):
+        return plan_segments(p, key=key, **kw)
+
+    assert "argmin" not in str(jax.make_jaxpr(plan)(prob, jax.random.key(0)))
+    inside = jax.jit(plan, compiler_options=cpu_compiler_options())(prob, jax.random.key(0))
+    direct = plan(prob, jax.random.key(0))
+    np.testing.assert_array_equal(np.asarray(inside.feasible), np.asarray(direct.feasible))
+    np.testing.assert_allclose(np.asarray(inside.peak_acceleration),
+                               np.asarray(direct.peak_acceleration), rtol=1e-4)  # fmt: skip
+
+
 def test_same_key_same_plan_and_batch_independence():
     ps, _ = _problem_set()
     prob = _as_problem({f: ps[f][:40] for f in reference.FIELDS}, jnp.float32)
