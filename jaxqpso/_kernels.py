@@ -6,11 +6,11 @@ across segments. What remains are reductions over a short leading axis (a sum ov
 coefficients, the argmin over ~100 candidate rows) and products of per-segment matrices; this
 module names them once.
 
-Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.einsum`). The CPU backend's tile
-programmes trace two kernels in other forms (`cpu_forms`, entered by
-`_segment._tile_impl_cpu`), each beside its plain twin, which every other programme traces
-(other backends, a caller's own `jax.jit`); tests/test_bernstein.py and tests/test_core.py
-check that the twins agree bit for bit:
+Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.einsum`). Programmes traced for
+the CPU backend (its tile programmes, `_segment._tile_impl_cpu`, and a caller's own `jax.jit`
+there, `_segment._plan_flat_impl`) trace two kernels in other forms (`cpu_forms`), each beside
+its plain twin, which other backends' programmes trace; tests/test_bernstein.py and
+tests/test_core.py check that the twins agree bit for bit:
 
 * `lead_argmin` (and `lead_argmax`) as two plain reductions, the minimum and then the first
   index that attains it, where XLA:CPU (jaxlib 0.10) runs `jnp.argmin`'s variadic reduction of
