@@ -22,7 +22,9 @@ same programme's with no part in the loop, divided by the trips; each time is th
 calls. These are the costs that decide the exact mode's throughput
 (README, "Throughput, compilation and memory"); they are not the planner's results.
 
-Usage: python bench/exact_profile.py [--trips 40]
+Usage: python bench/exact_profile.py [--trips 40] [--plain]
+By default the parts compile as the CPU tile programmes do (the kernels' CPU forms and
+`_segment._cpu_options`); `--plain` profiles the plain programme of other backends.
 Writes bench/results/exact_profile.json and .md.
 """
 
@@ -53,11 +55,13 @@ def _best(fn, repeats: int = 5) -> float:
     return min(times)
 
 
-def profile(width: int, trips: int) -> dict:
+def profile(width: int, trips: int, plain: bool = False) -> dict:
+    import contextlib
+
     import jax
     import jax.numpy as jnp
 
-    from jaxqpso import _exact, reference
+    from jaxqpso import _exact, _segment, reference
     from jaxqpso import _exchange as ex
     from jaxqpso import _kernels as kn
     from jaxqpso._problem import SegmentProblem
@@ -104,8 +108,20 @@ def profile(width: int, trips: int) -> dict:
             return ex._violations(lay, prob, offsets, s, [four, four], settings.polish_steps)[1]
         raise ValueError(name)
 
+    # As the tile programmes of `width` segments compile on the CPU (the kernels' CPU forms,
+    # `_segment._cpu_options`), or (`plain`) as other backends and a caller's jit elsewhere do.
+    cpu = not plain and jax.default_backend() == "cpu"
+    options = _segment._cpu_options("exact", width) if cpu else None
+
+    def jit(fn):
+        def traced(p):
+            with kn.cpu_forms() if cpu else contextlib.nullcontext():
+                return fn(p)
+
+        return jax.jit(traced, compiler_options=options)
+
     def looped(name):
-        @jax.jit
+        @jit
         def run(p):
             with jax.numpy_rank_promotion("allow"):
                 prob, offsets, st = setup(p)
@@ -119,12 +135,12 @@ def profile(width: int, trips: int) -> dict:
 
         return run
 
-    @jax.jit
+    @jit
     def grid(p):
         with jax.numpy_rank_promotion("allow"):
             return setup(p)[2].x
 
-    @jax.jit
+    @jit
     def solve(p):
         with jax.numpy_rank_promotion("allow"):
             prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
@@ -143,12 +159,16 @@ def profile(width: int, trips: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trips", type=int, default=40)
+    ap.add_argument("--plain", action="store_true",
+                    help="the plain programme (no CPU forms or options), as other backends")
     args = ap.parse_args()
     import jax
 
-    rows = [profile(w, args.trips) for w in WIDTHS]
+    rows = [profile(w, args.trips, args.plain) for w in WIDTHS]
     result = dict(
-        command=f"python bench/exact_profile.py --trips {args.trips}",
+        command=f"python bench/exact_profile.py --trips {args.trips}"
+        + (" --plain" if args.plain else ""),
+        programme="plain" if args.plain else "the CPU tile programmes' (forms and options)",
         device=f"{jax.devices()[0]} ({os.cpu_count()} cores, {platform.machine()})",
         jax=jax.__version__, dtype="float32", degree=10, seconds=rows,
     )
@@ -156,7 +176,8 @@ def main() -> None:
     (RESULTS / "exact_profile.json").write_text(json.dumps(result, indent=1) + "\n")
     names = ("grid stage", *PARTS, "full solve")
     lines = [
-        f"`{result['command']}`: {result['device']}, jax {result['jax']}, float32, degree 10.",
+        f"`{result['command']}`: {result['device']}, jax {result['jax']}, float32, degree 10, "
+        f"{result['programme']} programme.",
         "",
         "Time per call in microseconds, and per segment in brackets (`bench/exact_profile.py`).",
         "",
