@@ -168,7 +168,7 @@ def main() -> None:
     result = dict(
         command=f"python bench/exact_profile.py --trips {args.trips}"
         + (" --plain" if args.plain else ""),
-        programme="plain" if args.plain else "the CPU tile programmes' (forms and options)",
+        programme="the plain" if args.plain else "the CPU tile programmes' (forms and options)",
         device=f"{jax.devices()[0]} ({os.cpu_count()} cores, {platform.machine()})",
         jax=jax.__version__, dtype="float32", degree=10, seconds=rows,
     )
@@ -177,7 +177,7 @@ def main() -> None:
     names = ("grid stage", *PARTS, "full solve")
     lines = [
         f"`{result['command']}`: {result['device']}, jax {result['jax']}, float32, degree 10, "
-        f"{result['programme']} programme.",
+        f"as {result['programme']} programme.",
         "",
         "Time per call in microseconds, and per segment in brackets (`bench/exact_profile.py`).",
         "",
