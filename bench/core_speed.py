@@ -165,7 +165,7 @@ def task_gradient(batch):
     t_plan = _best(lambda: jax.block_until_ready(plan(prob.p1)))
     t_grad = _best(lambda: jax.block_until_ready(grad(prob.p1)))
     # The same plans by a direct call (the CPU tile programmes, `_segment._cpu_options`),
-    # where `plan` compiles them inside this jit (the plain programme, as `grad` does).
+    # where `plan` compiles them inside its jit, as `grad` does.
     def direct():
         return jax.block_until_ready(plan_segments(
             prob, key=jax.random.key(0), solver="exact", check=False).peak_acceleration)

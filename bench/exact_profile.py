@@ -115,7 +115,7 @@ def profile(width: int, trips: int, plain: bool = False) -> dict:
 
     def jit(fn):
         def traced(p):
-            with kn.cpu_forms() if cpu else contextlib.nullcontext():
+            with kn.backend_forms() if not plain else contextlib.nullcontext():
                 return fn(p)
 
         return jax.jit(traced, compiler_options=options)

@@ -215,7 +215,7 @@ def _powers(n: int, x: jax.Array, chain: bool) -> jax.Array:
     which evaluates bases in every polish step, ran ~1.5x slower with it (float32, 4,096
     segments, 2-core CPU, check runs).
 
-    With `chain` (inside `_kernels.cpu_forms`, the CPU backend's tile programmes) the powers
+    With `chain` (inside `_kernels.cpu_forms`: programmes traced for the CPU) the powers
     are that chain of products, the XLA:CPU form: the legacy emitters run the masked reduction
     slowly at a few segments (19 candidates of 8 segments, degree 11, 40 trips of a loop, a
     check run: 376 against 210 us with the chain), and with YNNPACK's fusions off

@@ -7,10 +7,10 @@ coefficients, the argmin over ~100 candidate rows) and products of per-segment m
 module names them once.
 
 Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.einsum`). Programmes traced for
-the CPU backend (its tile programmes, `_segment._tile_impl_cpu`, and a caller's own `jax.jit`
-there, `_segment._plan_flat_impl`) trace two kernels in other forms (`cpu_forms`), each beside
-its plain twin, which other backends' programmes trace; tests/test_bernstein.py and
-tests/test_core.py check that the twins agree bit for bit:
+the CPU backend (the planner's tiles, `_segment._plan_tile` under `backend_forms`, whether in
+its own tile programmes or in a caller's `jax.jit`) trace two kernels in other forms
+(`cpu_forms`), each beside its plain twin, which other backends' programmes trace;
+tests/test_bernstein.py and tests/test_core.py check that the twins agree bit for bit:
 
 * `lead_argmin` (and `lead_argmax`) as two plain reductions, the minimum and then the first
   index that attains it, where XLA:CPU (jaxlib 0.10) runs `jnp.argmin`'s variadic reduction of
@@ -47,6 +47,19 @@ def cpu_forms():
         yield
     finally:
         _CPU_FORMS.reset(token)
+
+
+@contextlib.contextmanager
+def backend_forms():
+    """The kernels' forms for the backend being traced for (the default backend): `cpu_forms`
+    on the CPU, the plain twins elsewhere. Used as a decorator, it decides at each call (each
+    trace), so a programme traced for the CPU traces the CPU forms wherever it is compiled
+    (`_segment._plan_tile`)."""
+    if jax.default_backend() == "cpu":
+        with cpu_forms():
+            yield
+    else:
+        yield
 
 
 def cpu_forms_active() -> bool:

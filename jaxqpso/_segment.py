@@ -25,7 +25,6 @@ Whatever the solver, the returned plan's limits are proved in continuous time by
 
 from __future__ import annotations
 
-import contextlib
 import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -334,6 +333,7 @@ def _candidates(problems, key, index_offset, objective_data, *, degree, objectiv
     return _Candidates(valid, safe, plans, history, history_v, objective_data)
 
 
+@kn.backend_forms()  # the kernels' CPU forms where traced for the CPU (`_kernels.cpu_forms`)
 def _plan_tile(
     problems: SegmentProblem,
     key: jax.Array,
@@ -433,11 +433,7 @@ def _plan_flat_impl(
         return _plan_tile(prob, key, offset, data, **static)
 
     xs = (jax.tree_util.tree_map(split, problems), jax.tree_util.tree_map(split, objective_data))
-    # Traced for the CPU backend (a caller's jit there), the kernels' CPU forms too; the
-    # caller's own compiler options apply (`cpu_compiler_options`).
-    cpu = jax.default_backend() == "cpu"
-    with kn.cpu_forms() if cpu else contextlib.nullcontext():
-        plans = jax.lax.map(one, (*xs, offsets))
+    plans = jax.lax.map(one, (*xs, offsets))
     return jax.tree_util.tree_map(lambda x: x.reshape((batch,) + x.shape[2:]), plans)
 
 
@@ -460,8 +456,9 @@ def _plan_flat_impl(
 # "swarm+exact" (a small swarm) and "exact" use the fusion emitters in tiles of more than
 # `_QUICK_TILE` segments (below). The plain programme, without options and without the CPU
 # forms, is what other backends compile; a caller's own `jax.jit` on the CPU traces the CPU
-# forms and compiles with the caller's options (XLA takes compiler options at the top level
-# only: `cpu_compiler_options`); all give the same plans to rounding
+# forms (`_plan_tile` decides by the backend) and compiles with the caller's options (XLA
+# takes compiler options at the top level only: `cpu_compiler_options`); all give the same
+# plans to rounding
 # (tests/test_segment.py::test_batch_shapes_jit_and_no_retrace compares the two, and
 # tests/test_core.py the exact solve's under jit, vmap and scan).
 #
@@ -491,22 +488,24 @@ def set_quick_compile_tile(max_tile: int) -> int:
 
     A small batch's first call is mostly XLA's compilation of its tile programme. With
     XLA:CPU's legacy emitters it compiles a sixth to a third faster (10 segments, fresh
-    processes: 7.5 against 8.8 s, half the peak memory), and these programmes trace the
-    Bernstein powers as chains of products (`_kernels.cpu_forms`), with which their
-    calls take within a fifth of the time (10 segments: 14.1 against 15.9 ms; 32: 22.3
-    against 18.6 ms; one segment: 1.67 against 1.69 ms); from a tile of 64 segments the fusion
-    emitters' faster calls win (a check run before the chained powers: 56 against 36 ms per
-    call, compile 7.8 against 11.6 s). So by
-    default the tiles of 1 and 8 segments (`default_tile`: one segment, and batches of up to
-    32 on two cores) compile with the legacy emitters, and larger tiles with the fusion
-    emitters (solver="swarm" uses the legacy ones in every tile). The measured trade, on a
-    2-core CPU at the defaults, is in README ("Throughput, compilation and memory",
-    `python bench/quick_compile.py`). A process that plans many small batches can set 0 to
-    trade a slower first call for faster calls.
+    processes: 7.5 against 8.8 s, half the peak memory; `python bench/quick_compile.py` on
+    1857b26), and its calls of a few segments ran about as fast (one segment 1.67 against 1.69
+    ms, 10 segments 14.1 against 15.9 ms, 32 segments 22.3 against 18.6 ms there); from a tile
+    of 64 segments the fusion emitters' faster calls win (a check run: 56 against 36 ms per
+    call, compile 7.8 against 11.6 s). So by default the tiles of 1 and 8 segments
+    (`default_tile`: one segment, and batches of up to 32 on two cores) compile with the
+    legacy emitters, and larger tiles with the fusion emitters (solver="swarm" uses the legacy
+    ones in every tile). Every CPU tile programme traces the same kernel forms
+    (`_kernels.cpu_forms`) and compiles with YNNPACK's fusions off (`_cpu_options`), so the
+    emitters are the only difference. The measured trade, on a 2-core CPU at the defaults, is
+    in README ("Throughput, compilation and memory"). A process that plans many small batches
+    can set 0 to trade a slower first call for faster calls.
 
     Plans of one tile size are the same with either emitters to the rounding of another
     programme: on 1,000 problems in tiles of 8 the verdicts were the same and the certified
-    peaks agreed to 3.7e-7 (float32) and 1.3e-12 (float64). Only the CPU backend's tile
+    peaks agreed to 3.7e-7 (float32) and 1.3e-12 (float64) (quick_compile on 1857b26); the
+    tiles of 8 (legacy) and 64 (fusion) gave the same coefficients on 1,000 problems in both
+    dtypes (`python bench/tile_agreement.py`, on 6b14575). Only the CPU backend's tile
     programmes are affected; inside a caller's `jax.jit` the caller's compiler options apply.
 
     >>> previous = set_quick_compile_tile(0)
@@ -528,15 +527,6 @@ def _tile_impl(problems, key, index_offset, objective_data, *, tile, **static):
     return _plan_tile(problems, key, index_offset, objective_data, **static)
 
 
-def _tile_impl_cpu(problems, key, index_offset, objective_data, *, tile, **static):
-    """`_tile_impl` with the kernels' XLA:CPU forms (`_kernels.cpu_forms`: the two-pass argmin,
-    the Bernstein powers as chains of products). Each form gives its plain twin's bits alone;
-    in a whole programme XLA fuses them with their neighbours otherwise, so the plans agree
-    with `_tile_impl`'s to rounding (README, "Throughput, compilation and memory")."""
-    with kn.cpu_forms():
-        return _tile_impl(problems, key, index_offset, objective_data, tile=tile, **static)
-
-
 _tile_plain = jax.jit(_tile_impl, static_argnames=_TILE_STATIC)
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
@@ -544,7 +534,7 @@ _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 @functools.cache
 def _tile_cpu(options: tuple):
     """The jitted CPU tile programme compiled with `options` (sorted (name, value) pairs)."""
-    return jax.jit(_tile_impl_cpu, static_argnames=_TILE_STATIC, compiler_options=dict(options))
+    return jax.jit(_tile_impl, static_argnames=_TILE_STATIC, compiler_options=dict(options))
 
 
 def cpu_compiler_options() -> dict:
@@ -553,9 +543,11 @@ def cpu_compiler_options() -> dict:
     option; {} otherwise, and on other backends).
 
     Inside a caller's `jax.jit` (or `jax.grad`, `jax.vmap`) the planner compiles as part of
-    the caller's programme, which XLA compiles with the caller's options only. On XLA:CPU
-    (jaxlib 0.10) the exact solver ran 1.5x faster with these (README, "Throughput,
-    compilation and memory"):
+    the caller's programme, which XLA compiles with the caller's options only (the planner
+    traces the kernels' CPU forms there itself, `_kernels.backend_forms`). With these, 1,000
+    float64 plans inside a jit took 0.248 s and their gradient 0.504 s, against 0.425 and
+    0.612 s without the options and the CPU forms in an earlier run (2-core CPU, jaxlib 0.10;
+    README, "Throughput, compilation and memory"):
 
     >>> import jax
     >>> options = cpu_compiler_options()
@@ -623,11 +615,7 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
         return _plan_flat_traced(problems, key, offset, objective_data, tile=tile, **static)
     cpu = jax.default_backend() == "cpu"
     options = _cpu_options(static["solver"], tile) if cpu else None
-    # The programme and the function it traces, for those options (`_tile_impl_cpu`).
-    if options is None:
-        fn, impl = _tile_plain, _tile_impl
-    else:
-        fn, impl = _tile_cpu(tuple(sorted(options.items()))), _tile_impl_cpu
+    fn = _tile_plain if options is None else _tile_cpu(tuple(sorted(options.items())))
     batch = problems.duration.shape[0]
 
     def tile_args(start):
@@ -647,7 +635,7 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     # A programme exported by an earlier process, where the CLI keeps them (_aot).
     from jaxqpso import _aot
 
-    call = _aot.tile_call(impl, options, first, tile, static)
+    call = _aot.tile_call(_tile_impl, options, first, tile, static)
     if call is None:
         call = functools.partial(fn, tile=tile, **static)
     starts = list(range(0, batch, tile))
@@ -841,10 +829,9 @@ MAX_TILE = 512
 
 # Relative time of one call of the tile programme of 8, 64 and 512 segments on the CPU (float32,
 # defaults, 2-core CPU, one thread per tile): about 12, 25-30 and 170-185 ms per round of
-# calls when they were set. Since the tiles of 8 compile quick (`set_quick_compile_tile`),
-# on a faster spell: about 10.5, 18-25 and 140-175 ms, and the tiles of 8 were faster than a
-# tile of 64 up to 64 segments (48: 20.1 against 22.9 ms; 64: 24.3 against 25.5 ms), where the
-# costs pick the tile of 64 from 33 segments (bench/results/tile_choice.md; not retuned yet).
+# calls when they were set. On the CPU tile programmes of 6a3bddc (bench/results/tile_choice.md):
+# about 11, 16-26 and 80-150 ms; the costs pick the faster tile, or one within 11 % of it
+# (48 segments: tiles of 8 20.7 against 23.0 ms in one of 64), at every batch measured.
 _TILE_COST = {8: 1.0, 64: 2.5, 512: 15.0}
 
 
@@ -864,14 +851,14 @@ def default_tile(batch: int, workers: int | None = None) -> int:
     tile programme costs (`_TILE_COST`, measured; ties go to the larger tile). Small tiles keep
     every core busy on small batches, the tile of 512 plans most segments per core-second
     (float32, 4,096 segments, 2-core CPU: 3.0k segments/s at tile 128, 3.8k at 512, 3.2k at
-    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 10.5 against 18.4 ms in
-    one tile of 64; 32 segments: 16.3 against 22.1 ms), 33-640 in tiles of 64 (512 segments:
-    102 against 140 ms in one tile of 512; at 48 and 64 segments the tiles of 8 were faster,
-    20.1 against 22.9 and 24.3 against 25.5 ms, a crossover the costs place early), more in
-    tiles of 512 (1,024: 175 against 195 ms in tiles of 64; `python bench/tile_choice.py`,
-    `bench/results/tile_choice.md`). The tiles of 1 and 8 compile quick on the CPU
-    (`set_quick_compile_tile`). On other backends, whose tiles run in turn, and with
-    `workers=0`, the smallest of 8, 64 and 512 that holds the batch.
+    2,048). On two cores: 2-32 segments in tiles of 8 (16 segments: 10.8 against 27.1 ms in
+    one tile of 64; 32 segments: 17.4 against 30.5 ms), 33-640 in tiles of 64 (64 segments:
+    16.3 against 32.2 ms in tiles of 8; 512 segments: 74.9 against 79.7 ms in one tile of
+    512; at 48 segments the tiles of 8 were faster, 20.7 against 23.0 ms), more in tiles of
+    512 (1,024: 79.3 against 161.4 ms in tiles of 64; `python bench/tile_choice.py`,
+    `bench/results/tile_choice.md`, on the CPU tile programmes of 6a3bddc). The tiles of 1
+    and 8 compile quick on the CPU (`set_quick_compile_tile`). On other backends, whose tiles
+    run in turn, and with `workers=0`, the smallest of 8, 64 and 512 that holds the batch.
 
     A call of one segment is mostly the fixed cost of the programme's loop trips, and a
     programme of one row runs them faster than one of two rows (likely as XLA can drop a
