@@ -15,9 +15,11 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    brings in the most violated grid row and drops the row chosen by the ratio test; the basis
    inverse is updated in product form. This is Remez's exchange algorithm in linear
    programming form: the dual objective never decreases, and a segment is finished when no
-   grid row is violated. The stage is a `while_loop` over the tile that stops when every
-   segment is finished (a finished segment's state no longer changes, so a result does not
-   depend on the other segments of its tile).
+   grid row is violated. The stage is a `while_loop` over a chunk of the first rounds (3.)
+   that stops when every segment of the chunk is finished (a finished segment's state no
+   longer changes, so a result does not depend on the other segments of its chunk); over the
+   whole tile it ran until the tile's slowest segment was done (the exact mode planned 6 %
+   more segments/s in chunks, the same bits: README).
 2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8, whose
    entering row is found in continuous time:
    the candidates are the maxima of each family near each basis row, near each family's
@@ -1058,20 +1060,23 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     offsets = grid_offsets(lay, prob)
     st = _initial_state(lay, prob, settings.penalty)
 
-    st = _pivot_loop(
-        st, lambda st: _grid_row(lay, prob, offsets, st.x), settings.max_pivots, tol, True
-    )
-    pivots = st.pivots
-    if settings.fine_grid:
-        fine = fine_layout(lay, settings.fine_grid)
-        fine_offsets = grid_offsets(fine, prob)
-        st = refine(lay, prob, st)
+    def grid_stage(prob, offsets, st):
+        # The grid stage, and the fine grid's after it: (refined state, the grid's pivots).
         st = _pivot_loop(
-            st._replace(done=jnp.zeros_like(st.done)),
-            lambda st: _grid_row(fine, prob, fine_offsets, st.x), settings.max_pivots, tol, True,
+            st, lambda st: _grid_row(lay, prob, offsets, st.x), settings.max_pivots, tol, True
         )
+        pivots = st.pivots
+        if settings.fine_grid:
+            fine = fine_layout(lay, settings.fine_grid)
+            fine_offsets = grid_offsets(fine, prob)
+            st = refine(lay, prob, st)
+            st = _pivot_loop(
+                st._replace(done=jnp.zeros_like(st.done)),
+                lambda st: _grid_row(fine, prob, fine_offsets, st.x), settings.max_pivots, tol,
+                True,
+            )
+        return refine(lay, prob, st), pivots
 
-    st = refine(lay, prob, st)
     rounds = max(1, -(-settings.exchange_pivots // 8))
     first = min(rounds, max(1, -(-settings.first_pivots // 8)))
     batch = st.done.shape[0]
@@ -1084,8 +1089,9 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     zero = jnp.zeros((batch,), bool)
     # `_finish`'s outputs, filled in by the jobs: x, violation, points, basis rows, resolved.
     int_rows = jnp.zeros_like(st.fam)
+    # And the grid stage's pivots, filled in by the jobs of the first rounds.
     out = (jnp.zeros_like(st.x), inf, _Points(int_rows, int_rows, st.tau, st.sgn, st.y),
-           (int_rows, st.tau, st.sgn), zero)
+           (int_rows, st.tau, st.sgn), zero, jnp.zeros_like(st.pivots))
 
     def job(c):
         # One chunk of `width` segments: the first rounds of segments j * width.. (j < jobs),
@@ -1101,6 +1107,13 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         cols = jnp.minimum(idx, batch - 1)
         sub_prob, sub_offsets, (sub_st, sub_best, sub_v) = _columns((prob, offsets, tree), cols)
         sub_st = sub_st._replace(done=sub_st.done | ~valid)
+        # The grid stage runs in the chunks of the first rounds: over the whole tile its loop
+        # ran until the tile's slowest segment was done (a finished segment's state no longer
+        # changes, so the plans are the same bits: bench/bitwise.py).
+        sub_st, sub_piv = jax.lax.cond(
+            early, lambda s: grid_stage(sub_prob, sub_offsets, s),
+            lambda s: (s, jnp.zeros_like(s.pivots)), sub_st)
+        sub_best = jax.tree_util.tree_map(lambda a, b: jnp.where(early, a, b), sub_st, sub_best)
         r0 = jnp.where(early, 0, first).astype(jnp.int32)
         sub, res = _rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v), settings,
                            jnp.where(early, first, rounds), tol, valid)
@@ -1110,7 +1123,8 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
             return a.at[..., put].set(b, mode="drop")
 
         tree = jax.tree_util.tree_map(scatter, tree, (sub[0], sub[2], sub[3]))
-        out = jax.tree_util.tree_map(scatter, out, res)
+        piv = jnp.where(early, scatter(out[-1], sub_piv), out[-1])
+        out = (*jax.tree_util.tree_map(scatter, out[:-1], res), piv)
         again = early & ~res[-1] & (first < rounds)
         pending = pending.at[put].set(again, mode="drop")
         late = late | pending
@@ -1121,5 +1135,5 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         return (j < jobs) | jnp.any(pending)
 
     _, _, out, _, late = jax.lax.while_loop(more, job, (jnp.int32(0), tree, out, zero, zero))
-    x, viol, pts, (fam, tau, sgn), _ = out
+    x, viol, pts, (fam, tau, sgn), _, pivots = out
     return Solution(x, viol, pivots, fam, tau, sgn, pts, ~late)

@@ -617,6 +617,18 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     options = _cpu_options(static["solver"], tile) if cpu else None
     fn = _tile_plain if options is None else _tile_cpu(tuple(sorted(options.items())))
     batch = problems.duration.shape[0]
+    if cpu and batch != tile and len(jax.local_devices()) == 1:
+        # The tiles' rows are sliced on the host: slicing a jax array is one dispatched
+        # operation per field and tile (~0.1 ms each, a few per cent of a tile of 512's call
+        # on two cores, a profiler check run), a NumPy view of a CPU array costs nothing, and
+        # the tile programme receives the same values on the same (only) device. Weakly typed
+        # leaves stay jax arrays (as NumPy arrays they would be traced as strongly typed).
+        # With several CPU devices (a shard planned where it lies, `_chunked.plan_sharded`)
+        # the rows stay on their device.
+        def host(x):
+            return x if getattr(x, "weak_type", False) else np.asarray(x)
+
+        problems, objective_data = jax.tree_util.tree_map(host, (problems, objective_data))
 
     def tile_args(start):
         if isinstance(index_offset, (int, np.integer)):
