@@ -41,6 +41,7 @@ CASES = [
     ("default-f64-512", "swarm+exact", "float64", 512, 10, None),
     ("swarm-f32-64", "swarm", "float32", 64, 10, 256),
     ("exact-f64-8", "exact", "float64", 8, 10, 64),
+    ("exact-f64-64", "exact", "float64", 64, 10, 256),
     ("default-f32-deg12-64", "swarm+exact", "float32", 64, 12, 128),
     ("grad-exact-f64-8", "exact", "float64", 8, 10, 16),
 ]

@@ -111,7 +111,13 @@ def lead_argmin_two_pass(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """`lead_argmin`'s XLA:CPU form (module docstring): the minimum, then the smallest index
     whose entry equals it, or is NaN (where one is, the minimum is NaN and equals nothing), by
     two plain reductions. The same value and index as `jnp.min` and `jnp.argmin`, ties, signed
-    zeros, infinities and NaN included (tests/test_core.py)."""
+    zeros, infinities and NaN included (tests/test_core.py).
+
+    Both reductions read one stored x (`optimization_barrier`): fused into each of them, the
+    expression that makes x was computed twice, and the two copies can round differently
+    (XLA:CPU's fusion emitters, a grid stage's pricing at 8 segments, float64), so that no
+    entry equalled the minimum and the index came back out of range."""
+    x = jax.lax.optimization_barrier(x)
     low = jnp.min(x, axis=0)
     rows = jax.lax.broadcasted_iota(jnp.int32, x.shape, 0)
     hit = (x == low[None]) | jnp.isnan(x)

@@ -417,6 +417,24 @@ def test_plans_agree_across_batch_sizes_and_tiles():
         assert gap.max() <= 1e-3, gap.max()
 
 
+def test_float64_plans_in_tiles_of_8_and_64_agree(x64):
+    """float64, exact mode: the tile programme of 64 segments (XLA:CPU's fusion emitters, the
+    grid stage and exchange in chunks of 8) plans what the tile of 8 (legacy emitters) plans,
+    peaks to 1e-9 relative and the same verdicts. The two-pass argmin once read two copies of
+    the grid's pricing that XLA had fused into each of its reductions and rounded differently:
+    no entry equalled the minimum, the pivot's index was out of range, the grid stage ran to
+    its cap of 128 pivots, and a plan came back up to 147 % above the dense LP's optimum
+    (`_kernels.lead_argmin_two_pass`; rows 64-127 of this set, lane 1 of each chunk)."""
+    ps = reference.random_problems(0, 128)
+    p = _problem(ps, jnp.float64)
+    kw = dict(key=jax.random.key(0), solver="exact")
+    tile64 = plan_segments(p, tile=64, **kw)
+    tile8 = plan_segments(p, tile=8, **kw)
+    np.testing.assert_array_equal(np.asarray(tile64.feasible), np.asarray(tile8.feasible))
+    np.testing.assert_allclose(np.asarray(tile64.peak_acceleration),
+                               np.asarray(tile8.peak_acceleration), rtol=1e-9)  # fmt: skip
+
+
 def test_tiles_run_in_threads_give_the_same_bits(monkeypatch, x64):
     """On the CPU the tiles of one call run in threads (`_segment._tile_workers`): the plans
     are bitwise those of running the tiles one after another in the calling thread. float64,
