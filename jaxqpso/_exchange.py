@@ -74,15 +74,19 @@ class ExchangeSettings(NamedTuple):
     """Static settings of the exact solver (hashable).
 
     Attributes:
-      grid: Chebyshev points per family in the grid stage.
+      grid: Chebyshev points per family in the grid stage. 32: 40 and 48 (with
+        first_pivots=8) ran no faster, and 40 left a float64 plan 1.6e-4 above the optimum
+        (tests/test_core.py::test_gradients_match_central_differences, check runs).
       fine_grid: if > 0, a second grid stage on this many points before the exchange.
       max_pivots: cap on each grid stage's pivots.
       exchange_pivots: cap on the pivots of the continuous exchange, in rounds of 8; a chunk's
         rounds stop after the first in which every segment of the chunk is done.
       first_pivots: pivots of the first rounds, after which the segments that are optimal stop
         and the others continue in chunks (module docstring; first_pivots >= exchange_pivots:
-        no later rounds). 16, not 8: with 8 the exact mode was ~12 % faster but float64 plans
-        up to 1e-5 (relative) worse (README, "Planner core against the exact optimum").
+        no later rounds). 8 since the grid stage runs in the chunks: the exact mode ~1.2x
+        faster than with 16, float64 plans within 4e-5 (relative) of 16's and the same
+        gaps to the dense LP's optimum at their digits (README, "Planner core against the
+        exact optimum").
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
@@ -96,7 +100,7 @@ class ExchangeSettings(NamedTuple):
     fine_grid: int = 0
     max_pivots: int = 128
     exchange_pivots: int = 48
-    first_pivots: int = 16
+    first_pivots: int = 8
     newton_steps: int = 3
     polish_steps: int = 3
     penalty: float = 1e4
