@@ -38,7 +38,8 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    first `first_pivots` pivots of every chunk, each followed by the Newton finish; a segment
    whose plan then meets every row (to 10 x the tolerance) with nonnegative multipliers, or
    within 100 x the tolerance of the exchange's objective (that of a relaxation), is optimal
-   and stops (`_finish`). The others (about 9 % in float32, 13 % in float64, random problems) are
+   and stops (`_finish`). The others (after the default 8 first pivots 12 % in float32, 30 % in
+   float64, of random problems) are
    gathered, `width` at a time, for the later rounds and a second finish. A round runs while
    some segment of its chunk found a violated candidate, so without the chunks a tile's
    rounds ran until its slowest segment was done: 48 pivots for nearly every tile. The first
