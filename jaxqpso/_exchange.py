@@ -38,8 +38,7 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    first `first_pivots` pivots of every chunk, each followed by the Newton finish; a segment
    whose plan then meets every row (to 10 x the tolerance) with nonnegative multipliers, or
    within 100 x the tolerance of the exchange's objective (that of a relaxation), is optimal
-   and stops (`_finish`). The others (after the default 8 first pivots 12 % in float32, 30 % in
-   float64, of random problems) are
+   and stops (`_finish`). The others (about 9 % in float32, 13 % in float64, random problems) are
    gathered, `width` at a time, for the later rounds and a second finish. A round runs while
    some segment of its chunk found a violated candidate, so without the chunks a tile's
    rounds ran until its slowest segment was done: 48 pivots for nearly every tile. The first
@@ -76,18 +75,19 @@ class ExchangeSettings(NamedTuple):
 
     Attributes:
       grid: Chebyshev points per family in the grid stage. 32: 40 and 48 (with
-        first_pivots=8) ran no faster, and 40 left a float64 plan 1.6e-4 above the optimum
-        (tests/test_core.py::test_gradients_match_central_differences, check runs).
+        first_pivots=8) ran no faster than 32, and 40 left a float64 plan 1.6e-4 above the
+        optimum (tests/test_core.py::test_gradients_match_central_differences, check runs).
       fine_grid: if > 0, a second grid stage on this many points before the exchange.
       max_pivots: cap on each grid stage's pivots.
       exchange_pivots: cap on the pivots of the continuous exchange, in rounds of 8; a chunk's
         rounds stop after the first in which every segment of the chunk is done.
       first_pivots: pivots of the first rounds, after which the segments that are optimal stop
         and the others continue in chunks (module docstring; first_pivots >= exchange_pivots:
-        no later rounds). 8 since the grid stage runs in the chunks: the exact mode ~1.2x
-        faster than with 16, float64 plans within 4e-5 (relative) of 16's and the same
-        gaps to the dense LP's optimum at their digits (README, "Planner core against the
-        exact optimum").
+        no later rounds). 16, not 8: with 8 (and the grid stage in the chunks) the exact
+        mode was ~1.2x faster, with the same quality table, but in float64 in tiles of 8 it
+        left problems uncertified that the dense LP solves with a 0.5 % margin and 16
+        certifies (2 of the first 60 of the 133 verdicts that differ on bench/verify.py's
+        100,000 mixed problems; README, "Throughput, compilation and memory").
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
@@ -101,7 +101,7 @@ class ExchangeSettings(NamedTuple):
     fine_grid: int = 0
     max_pivots: int = 128
     exchange_pivots: int = 48
-    first_pivots: int = 8
+    first_pivots: int = 16
     newton_steps: int = 3
     polish_steps: int = 3
     penalty: float = 1e4
