@@ -239,7 +239,6 @@ class Solution(NamedTuple):
     Attributes:
       x: (k, B) the variables (z, s_a, s_j, sigma).
       violation: (B,) largest row violation the last pricing found (continuous time).
-      pivots: (B,) int32 dual simplex pivots of the grid stage.
       basis_fam, basis_tau, basis_sgn: (k, B) the final basis rows.
       points: the active points of the local reduction at x (`_merge`), from which
         `_exact` differentiates the solution.
@@ -249,7 +248,6 @@ class Solution(NamedTuple):
 
     x: jax.Array
     violation: jax.Array
-    pivots: jax.Array
     basis_fam: jax.Array
     basis_tau: jax.Array
     basis_sgn: jax.Array
@@ -1066,11 +1064,10 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     st = _initial_state(lay, prob, settings.penalty)
 
     def grid_stage(prob, offsets, st):
-        # The grid stage, and the fine grid's after it: (refined state, the grid's pivots).
+        # The grid stage, and the fine grid's after it, then `refine`.
         st = _pivot_loop(
             st, lambda st: _grid_row(lay, prob, offsets, st.x), settings.max_pivots, tol, True
         )
-        pivots = st.pivots
         if settings.fine_grid:
             fine = fine_layout(lay, settings.fine_grid)
             fine_offsets = grid_offsets(fine, prob)
@@ -1080,7 +1077,7 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
                 lambda st: _grid_row(fine, prob, fine_offsets, st.x), settings.max_pivots, tol,
                 True,
             )
-        return refine(lay, prob, st), pivots
+        return refine(lay, prob, st)
 
     rounds = max(1, -(-settings.exchange_pivots // 8))
     first = min(rounds, max(1, -(-settings.first_pivots // 8)))
@@ -1094,9 +1091,8 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
     zero = jnp.zeros((batch,), bool)
     # `_finish`'s outputs, filled in by the jobs: x, violation, points, basis rows, resolved.
     int_rows = jnp.zeros_like(st.fam)
-    # And the grid stage's pivots, filled in by the jobs of the first rounds.
     out = (jnp.zeros_like(st.x), inf, _Points(int_rows, int_rows, st.tau, st.sgn, st.y),
-           (int_rows, st.tau, st.sgn), zero, jnp.zeros_like(st.pivots))
+           (int_rows, st.tau, st.sgn), zero)
 
     def job(c):
         # One chunk of `width` segments: the first rounds of segments j * width.. (j < jobs),
@@ -1115,9 +1111,8 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         # The grid stage runs in the chunks of the first rounds: over the whole tile its loop
         # ran until the tile's slowest segment was done (a finished segment's state no longer
         # changes, so the plans are the same bits: bench/bitwise.py).
-        sub_st, sub_piv = jax.lax.cond(
-            early, lambda s: grid_stage(sub_prob, sub_offsets, s),
-            lambda s: (s, jnp.zeros_like(s.pivots)), sub_st)
+        sub_st = jax.lax.cond(
+            early, lambda s: grid_stage(sub_prob, sub_offsets, s), lambda s: s, sub_st)
         sub_best = jax.tree_util.tree_map(lambda a, b: jnp.where(early, a, b), sub_st, sub_best)
         r0 = jnp.where(early, 0, first).astype(jnp.int32)
         sub, res = _rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v), settings,
@@ -1128,8 +1123,7 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
             return a.at[..., put].set(b, mode="drop")
 
         tree = jax.tree_util.tree_map(scatter, tree, (sub[0], sub[2], sub[3]))
-        piv = jnp.where(early, scatter(out[-1], sub_piv), out[-1])
-        out = (*jax.tree_util.tree_map(scatter, out[:-1], res), piv)
+        out = jax.tree_util.tree_map(scatter, out, res)
         again = early & ~res[-1] & (first < rounds)
         pending = pending.at[put].set(again, mode="drop")
         late = late | pending
@@ -1140,5 +1134,5 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         return (j < jobs) | jnp.any(pending)
 
     _, _, out, _, late = jax.lax.while_loop(more, job, (jnp.int32(0), tree, out, zero, zero))
-    x, viol, pts, (fam, tau, sgn), _, pivots = out
-    return Solution(x, viol, pivots, fam, tau, sgn, pts, ~late)
+    x, viol, pts, (fam, tau, sgn), _ = out
+    return Solution(x, viol, fam, tau, sgn, pts, ~late)

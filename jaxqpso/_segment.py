@@ -619,8 +619,8 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     batch = problems.duration.shape[0]
     if cpu and batch != tile and len(jax.local_devices()) == 1:
         # The tiles' rows are sliced on the host: slicing a jax array is one dispatched
-        # operation per field and tile (~0.1 ms each, a few per cent of a tile of 512's call
-        # on two cores, a profiler check run), a NumPy view of a CPU array costs nothing, and
+        # operation per field and tile (~0.1 ms each in a profiler trace; the gain of the views
+        # was not measured on its own), a NumPy view of a CPU array costs nothing, and
         # the tile programme receives the same values on the same (only) device. Weakly typed
         # leaves stay jax arrays (as NumPy arrays they would be traced as strongly typed).
         # With several CPU devices (a shard planned where it lies, `_chunked.plan_sharded`)
