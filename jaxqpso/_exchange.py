@@ -31,6 +31,14 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    1e-3 to below 1e-8 for almost all segments within 24-32 pivots (the convergence is linear:
    a maximum between grid points stays represented by two nearby rows); a Newton finish on the local
    reduction (`newton_finish`) then makes the last digits quadratic where it is no worse.
+   Multiple pricing: each located set of candidates serves `repriced_pivots` = 2 more pivots,
+   whose entering row is the most violated of the same candidate rows re-priced at the new x
+   (`_repriced_row`: one product per candidate, against the grid values, the quadratic model
+   and the polish of a full pricing), so a round of 8 pivots locates candidates 3 times, not
+   8. A re-priced row is a true row of the semi-infinite LP, only not at a maximum of the new
+   x, so the dual objective still never decreases; a segment is finished only by a full
+   pricing. The exact mode planned 1.17-1.25x as many segments per CPU-second, with the
+   quality table's counts the same or better (README, "Throughput, compilation and memory").
    Each segment keeps the state of its round of least continuous violation: in float32 a
    pivot on a nearly singular basis (two rows at nearly the same time) can undo what the
    rounds before it found (README, "Throughput, compilation and memory").
@@ -89,6 +97,12 @@ class ExchangeSettings(NamedTuple):
         certifies (2 of the first 60 of the 133 verdicts that differ on bench/verify.py's
         100,000 mixed problems; README, "Throughput, compilation and memory").
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
+      repriced_pivots: pivots after each location of the candidate maxima whose entering row
+        is the most violated of those candidates re-priced at the new x (module docstring; 0:
+        every pivot locates its candidates). 2: the exact mode 1.17-1.25x faster per
+        CPU-second than 0, with no problem of the quality sets missed that 0 certifies, and fewer
+        missed among bench/verify.py's mixed problems (README, "Throughput, compilation and
+        memory"); 1 was 1.07x faster, and 3 missed a float32 problem of seed 0.
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
         feasible plan gets the plan of smallest relative violation (to within 1 / penalty).
@@ -105,6 +119,7 @@ class ExchangeSettings(NamedTuple):
     newton_steps: int = 3
     polish_steps: int = 3
     penalty: float = 1e4
+    repriced_pivots: int = 2
 
 
 class Layout(NamedTuple):
@@ -412,8 +427,11 @@ def _no_update(st: _State) -> _Update:
     return _Update(jnp.zeros_like(st.x), jnp.zeros_like(st.x))
 
 
-def _plan(st: _State, row: _Row, tol: float) -> tuple[_State, _Update]:
+def _plan(st: _State, row: _Row, tol: float, may_finish=True) -> tuple[_State, _Update]:
     """One dual simplex pivot: `row` enters, the ratio test picks the row that leaves.
+
+    A segment whose row is not violated is finished where `may_finish` (scalar bool) holds:
+    a re-priced row (`_repriced_row`) that is not violated proves nothing about the maxima.
 
     Returns the state with its multipliers and basis rows already changed, and the rank-one
     change of the inverse that `_apply` makes. Pivots run as a loop that carries the pending
@@ -452,7 +470,7 @@ def _plan(st: _State, row: _Row, tol: float) -> tuple[_State, _Update]:
         fam=jnp.where(put, row.fam, st.fam),
         tau=jnp.where(put, row.tau, st.tau),
         sgn=jnp.where(put, row.sgn, st.sgn),
-        done=st.done | ~viol,
+        done=st.done | (~viol & may_finish),
         pivots=st.pivots + ok.astype(jnp.int32),
     )
     return new, _Update(colp, (alpha - onehot) * step[None])
@@ -494,7 +512,7 @@ def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) 
 
 
 def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: float,
-                   points=None):
+                   points=None, repriced: int = 0):
     """`count` pivots priced by `price`, `refine` (one step), and the continuous violation at
     the refined x: (state, (2, B) residuals; row 0 that violation, >= 0).
 
@@ -506,10 +524,15 @@ def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: fl
     i prices the state at x[i] with basis rows (fam, tau, sgn)[i] instead, without a pivot
     (the state's `done` must be all True) and without `refine`: with `count` = 1 this is the
     pricing of the Newton finish's two points, rows 0 and 1 of the residuals (`_rounds`),
-    by the same traced copy of the candidates' pricing as the pivots'."""
+    by the same traced copy of the candidates' pricing as the pivots'.
+
+    `repriced` > 0: `price(state)` returns (row, `_Priced` candidates), and of every
+    `repriced + 1` pivots the first is priced by `price` and the others by `_repriced_row`
+    on its candidates (module docstring, multiple pricing); the last trip and the finish's
+    points are always priced in full."""
 
     def body(it, carry):
-        st, upd, r = carry
+        st, upd, r, priced = carry
         applied = _apply(st, upd)
         # As in `_pivot_loop`: the first trip prices at the state's own (refined) x.
         st = applied._replace(x=jnp.where(it == 0, st.x, applied.x))
@@ -525,13 +548,26 @@ def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: fl
                              sgn=jnp.where(use, psgn[slot], st.sgn))  # fmt: skip
             refine_here = last & ~use
         st = jax.lax.cond(refine_here, lambda s: refine(lay, prob, s, steps=1), lambda s: s, st)
-        row = price(st)
-        new, new_upd = _plan(st, row, tol)
+        if repriced:
+            full = (it % (repriced + 1) == 0) | last
+            if points is not None:
+                full = full | use
+            row, priced = jax.lax.cond(
+                full, lambda s, _: price(s), lambda s, p: (_repriced_row(lay, prob, s.x, p), p),
+                st, priced)  # fmt: skip
+            new, new_upd = _plan(st, row, tol, full)
+        else:
+            row = price(st)
+            new, new_upd = _plan(st, row, tol)
         st, upd = jax.lax.cond(last, lambda: (st, _no_update(st)), lambda: (new, new_upd))
-        return st, upd, r.at[slot].set(row.r)
+        return st, upd, r.at[slot].set(row.r), priced
 
     r0 = jnp.zeros((2,) + st.done.shape, st.x.dtype)
-    st, _, r = jax.lax.fori_loop(0, count + 1, body, (st, _no_update(st), r0))
+    priced = None
+    if repriced:  # the first trip prices in full: any value of the right shape starts it
+        shapes = jax.eval_shape(lambda s: price(s)[1], st)
+        priced = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    st, _, r, _ = jax.lax.fori_loop(0, count + 1, body, (st, _no_update(st), r0, priced))
     return st, jnp.maximum(-r, 0.0)
 
 
@@ -681,10 +717,37 @@ def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
     return fam, tau, sgn, resid
 
 
-def _continuous_row(lay: Layout, prob: Problem, offsets, st: _State, steps: int) -> _Row:
-    """The most violated row in continuous time among the polished candidates."""
+class _Priced(NamedTuple):
+    """A pricing's candidate rows (`_candidates`), re-priced at a later x by `_repriced_row`."""
+
+    g: jax.Array  # (k, C, B)
+    h: jax.Array  # (C, B); +inf where the candidate is not a row (a non-polynomial slot)
+    fam: jax.Array  # (C, B) int32
+    tau: jax.Array  # (C, B)
+    sgn: jax.Array  # (C, B)
+
+
+def _continuous_row(lay: Layout, prob: Problem, offsets, st: _State, steps: int,
+                    keep: bool = False):
+    """The most violated row in continuous time among the polished candidates; with `keep`,
+    (that row, the candidates as `_Priced` rows)."""
     fam, tau, sgn, resid = _candidates(lay, prob, offsets, st, steps)
-    allres = jnp.concatenate([resid, _scalar_residuals(st.x, prob, lay.d)], axis=0)
+    row = _most_violated(lay, prob, st.x, fam, tau, sgn, resid)
+    if not keep:
+        return row
+    g, h = _row_at(lay, prob, fam, tau, sgn)
+    return row, _Priced(g, jnp.where(jnp.isfinite(resid), h, jnp.inf), fam, tau, sgn)
+
+
+def _repriced_row(lay: Layout, prob: Problem, x, priced: _Priced) -> _Row:
+    """The most violated at x of a past pricing's candidate rows (and the scalar rows)."""
+    resid = priced.h - kn.dot(priced.g, x[:, None])
+    return _most_violated(lay, prob, x, priced.fam, priced.tau, priced.sgn, resid)
+
+
+def _most_violated(lay: Layout, prob: Problem, x, fam, tau, sgn, resid) -> _Row:
+    """The row of least residual among candidate rows (C, B) and the scalar rows."""
+    allres = jnp.concatenate([resid, _scalar_residuals(x, prob, lay.d)], axis=0)
     r, q = kn.lead_argmin(allres)
     c = resid.shape[0]
     qc = jnp.clip(q, 0, c - 1)[None]
@@ -991,7 +1054,8 @@ def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
     per = 8
 
     def price(st):
-        return _continuous_row(lay, prob, offsets, st, settings.polish_steps)
+        return _continuous_row(lay, prob, offsets, st, settings.polish_steps,
+                               keep=settings.repriced_pivots > 0)  # fmt: skip
 
     def exchange_round(st0, r, best0, best_v0, st, v):
         # Each segment keeps the state of its round of least continuous violation: in float32
@@ -1035,7 +1099,8 @@ def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
         st = start(st0)
         st = st._replace(done=st.done | fin)
         points = [jnp.stack(a) for a in zip(*_finish_points(prep), strict=True)]
-        st, v = _priced_pivots(lay, prob, st, price, jnp.where(fin, 1, per), tol, (*points, fin))
+        st, v = _priced_pivots(lay, prob, st, price, jnp.where(fin, 1, per), tol, (*points, fin),
+                               settings.repriced_pivots)  # fmt: skip
         # On the finish's trip no segment pivots, so this leaves the states as they were but
         # for `done`, which later rounds start from (`solve`): it is put back.
         st, r_next, best, best_v = exchange_round(st0, r, best0, best_v0, st, v[0])

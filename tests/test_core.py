@@ -203,6 +203,60 @@ def test_later_exchange_rounds_in_chunks_reach_the_dense_lp(x64, lp_set):
     assert gap.max() <= 1e-4 + 1e-6
 
 
+def test_repriced_rows_are_the_rows_of_the_lp(x64, lp_set):
+    """Multiple pricing (`ExchangeSettings.repriced_pivots`): the candidate rows a pricing
+    keeps, re-priced at the same x, give the pricing's own residuals (to 1e-12) and choose
+    the same row; after that row's pivot the entered row holds with equality at the new x (a
+    basis row: residual below 1e-9 in magnitude), and the residual of every kept row there is
+    h - g . x of the LP row at its time (`_row_at`, to 1e-12), so a re-priced pivot enters a
+    true row of the semi-infinite LP (float64, the first 8 problems of `lp_set`, after the grid
+    stage)."""
+    from jaxqpso import _exact
+    from jaxqpso import _exchange as ex
+
+    ps, _ = lp_set
+    settings = ex.ExchangeSettings()
+    lay = ex.layout(10, settings.grid)
+    tol = ex._tolerance(jnp.float64)
+
+    @jax.jit
+    def check(p):
+        prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
+        with jax.numpy_rank_promotion("allow"), kn.cpu_forms():
+            offsets = ex.grid_offsets(lay, prob)
+            st = ex._initial_state(lay, prob, settings.penalty)
+            st = ex._pivot_loop(st, lambda s: ex._grid_row(lay, prob, offsets, s.x), 128, tol,
+                                True)  # fmt: skip
+            st = ex.refine(lay, prob, st)._replace(done=jnp.zeros_like(st.done))
+            row, priced = ex._continuous_row(lay, prob, offsets, st, settings.polish_steps,
+                                             keep=True)  # fmt: skip
+            again = ex._repriced_row(lay, prob, st.x, priced)
+            moved = ex._apply(*ex._plan(st, row, tol))
+            entered = jnp.sum(jnp.where((priced.fam == row.fam) & (priced.tau == row.tau)
+                                        & (priced.sgn == row.sgn), 1.0, 0.0), axis=0) > 0
+            resid = priced.h - kn.dot(priced.g, moved.x[:, None])
+            g, h = ex._row_at(lay, prob, priced.fam, priced.tau, priced.sgn)
+            direct = h - kn.dot(g, moved.x[:, None])
+            entered_r = jnp.min(jnp.where((priced.fam == row.fam) & (priced.tau == row.tau)
+                                          & (priced.sgn == row.sgn), jnp.abs(resid), jnp.inf),
+                                axis=0)  # fmt: skip
+        return row, again, entered, entered_r, resid, direct, jnp.isfinite(priced.h)
+
+    outs = check(_problem(ps, jnp.float64, slice(8)))
+    row, again, entered, entered_r, resid, direct, real = (
+        jax.tree_util.tree_map(np.asarray, out) for out in outs
+    )
+    violated = row.r < -tol
+    assert violated.sum() >= 4  # the check is about pivots that happen
+    np.testing.assert_allclose(again.r, row.r, rtol=0, atol=1e-12)
+    for a, b in ((again.fam, row.fam), (again.tau, row.tau), (again.sgn, row.sgn)):
+        np.testing.assert_array_equal(a, b)
+    polynomial = violated & (row.fam < 3)
+    assert polynomial.sum() >= 4 and np.all(entered[polynomial])
+    assert np.all(entered_r[polynomial] <= 1e-9)
+    np.testing.assert_allclose(resid[real], direct[real], rtol=0, atol=1e-12)
+
+
 def test_a_maximum_between_grid_points_is_found(x64):
     """Problem 5 of the seed-7 tuning set (bench/core_quality.py): the dense LP solves it with a
     0.5 % margin (its optimum is the boundary acceleration a0), but the velocity of the optimal
