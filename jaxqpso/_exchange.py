@@ -34,11 +34,12 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    Multiple pricing: each located set of candidates serves `repriced_pivots` = 2 more pivots,
    whose entering row is the most violated of the same candidate rows re-priced at the new x
    (`_repriced_row`: one product per candidate, against the grid values, the quadratic model
-   and the polish of a full pricing), so a round of 8 pivots locates candidates 3 times, not
-   8. A re-priced row is a true row of the semi-infinite LP, only not at a maximum of the new
-   x, so the dual objective still never decreases; a segment is finished only by a full
-   pricing. The exact mode planned 1.17-1.25x as many segments per CPU-second, with the
-   quality table's counts the same or better (README, "Throughput, compilation and memory").
+   and the polish of a full pricing), so a round of 8 pivots locates candidates 3 times, and
+   once more for its violation, not 9 times. A re-priced row is a true row of the
+   semi-infinite LP, only not at a maximum of the new x, so the dual objective still never
+   decreases; a segment is finished only by a full pricing. The exact mode planned
+   1.17-1.25x as many segments per CPU-second, with the quality table's counts the same or
+   better (README, "Throughput, compilation and memory").
    Each segment keeps the state of its round of least continuous violation: in float32 a
    pivot on a nearly singular basis (two rows at nearly the same time) can undo what the
    rounds before it found (README, "Throughput, compilation and memory").
