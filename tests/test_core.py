@@ -207,10 +207,10 @@ def test_repriced_rows_are_the_rows_of_the_lp(x64, lp_set):
     """Multiple pricing (`ExchangeSettings.repriced_pivots`): the candidate rows a pricing
     keeps, re-priced at the same x, give the pricing's own residuals (to 1e-12) and choose
     the same row; after that row's pivot the entered row holds with equality at the new x (a
-    basis row: residual below 1e-9 in magnitude), and the residual of every kept row there is
-    h - g . x of the LP row at its time (`_row_at`, to 1e-12), so a re-priced pivot enters a
-    true row of the semi-infinite LP (float64, the first 8 problems of `lp_set`, after the grid
-    stage)."""
+    basis row: residual below 1e-9 in magnitude), and the residual h - g . x of every kept row
+    there is its limit less its family's polynomial at its time, evaluated from the Bernstein
+    coefficients as the pricing does (to 1e-12), so a re-priced pivot enters a true row of
+    the semi-infinite LP (float64, the first 8 problems of `lp_set`, after the grid stage)."""
     from jaxqpso import _exact
     from jaxqpso import _exchange as ex
 
@@ -232,14 +232,16 @@ def test_repriced_rows_are_the_rows_of_the_lp(x64, lp_set):
                                              keep=True)  # fmt: skip
             again = ex._repriced_row(lay, prob, st.x, priced)
             moved = ex._apply(*ex._plan(st, row, tol))
-            entered = jnp.sum(jnp.where((priced.fam == row.fam) & (priced.tau == row.tau)
-                                        & (priced.sgn == row.sgn), 1.0, 0.0), axis=0) > 0
+            match = (priced.fam == row.fam) & (priced.tau == row.tau) & (priced.sgn == row.sgn)
+            entered = jnp.any(match, axis=0)
             resid = priced.h - kn.dot(priced.g, moved.x[:, None])
-            g, h = ex._row_at(lay, prob, priced.fam, priced.tau, priced.sgn)
-            direct = h - kn.dot(g, moved.x[:, None])
-            entered_r = jnp.min(jnp.where((priced.fam == row.fam) & (priced.tau == row.tau)
-                                          & (priced.sgn == row.sgn), jnp.abs(resid), jnp.inf),
-                                axis=0)  # fmt: skip
+            entered_r = jnp.min(jnp.where(match, jnp.abs(resid), jnp.inf), axis=0)
+            # The same rows evaluated as a pricing evaluates them: cap - sgn * p(tau).
+            fam = jnp.where(jnp.isfinite(priced.h), priced.fam, ex.ACC)
+            polys = ex.candidate_polys(lay, ex.family_coefs(lay, prob, moved.x), fam)
+            (val,) = ex._evaluate(lay, polys, priced.tau, (0,))
+            caps = [moved.x[lay.d], 1.0 + moved.x[lay.d + 2], moved.x[lay.d + 1]]
+            direct = ex._select(fam, caps) - priced.sgn * val
         return row, again, entered, entered_r, resid, direct, jnp.isfinite(priced.h)
 
     outs = check(_problem(ps, jnp.float64, slice(8)))
