@@ -193,6 +193,39 @@ def solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
     return jax.lax.fori_loop(0, n, substitute, jnp.zeros_like(b))
 
 
+def inverse_small(a: jax.Array) -> jax.Array:
+    """Per-segment inverses of a (n, n, ...): Gauss-Jordan elimination of [a | I] with partial
+    pivoting, one column per trip of a `fori_loop`, elementwise over the trailing (segment)
+    axes as in `solve_small` (rows are not swapped: the row that pivots on column k is
+    recorded and holds row k of the inverse at the end). A zero pivot gives non-finite
+    entries, which the caller rejects (`_exchange.reinvert`). One trip costs a pass over the
+    n x 2n system: with n right-hand sides `solve_small` would cost n / 2 times as much."""
+    n = a.shape[0]
+    lead = (1,) * (a.ndim - 2)
+    rows = jnp.arange(n).reshape((n,) + lead)
+    eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype).reshape((n, n) + lead), a.shape)
+    aug = jnp.concatenate([a, eye], axis=1)  # (n, 2n, ...)
+
+    def eliminate(k, carry):
+        aug, used, order = carry
+        col = jax.lax.dynamic_index_in_dim(aug, k, axis=1, keepdims=False)  # (n, ...)
+        _, p = lead_argmax(jnp.where(used, -1.0, jnp.abs(col)))  # (...)
+        at_p = rows == p[None]
+        row_p = jnp.sum(jnp.where(at_p[:, None], aug, 0.0), axis=0)  # (2n, ...)
+        pivot = jax.lax.dynamic_index_in_dim(row_p, k, axis=0, keepdims=False)
+        row_p = row_p / pivot[None]
+        factor = jnp.where(at_p, 0.0, col)
+        aug = jnp.where(at_p[:, None], row_p[None], aug - factor[:, None] * row_p[None])
+        return aug, used | at_p, jnp.where(at_p, k, order)
+
+    used = jnp.zeros((n,) + a.shape[2:], bool)
+    order = jnp.zeros((n,) + a.shape[2:], jnp.int32)
+    aug, _, order = jax.lax.fori_loop(0, n, eliminate, (aug, used, order))
+    # Row k of the inverse is the right half of the row that pivoted on column k.
+    at = order[None] == rows[:, None]  # (k, row, ...)
+    return jnp.sum(jnp.where(at[:, :, None], aug[None, :, n:], 0.0), axis=1)
+
+
 def lead_argmax(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(maximum, first index of the maximum) over axis 0; index int32."""
     value, index = lead_argmin(-x)

@@ -573,6 +573,102 @@ def test_small_solve_against_numpy(x64):
     assert not np.all(np.isfinite(x[-1]))
 
 
+def test_small_inverse_against_numpy(x64):
+    """`_kernels.inverse_small` (batch-minor Gauss-Jordan with partial pivoting) against
+    NumPy's LAPACK inverse, on matrices whose rows span six orders of magnitude and need
+    pivoting (a zero leading entry): float64 to 1e-9 relative; an exactly singular matrix (a
+    zero column) gives a non-finite inverse."""
+    rng = np.random.default_rng(4)
+    n, batch = 13, 40
+    a = rng.standard_normal((batch, n, n)) * np.logspace(-3, 3, n)[None, :, None]
+    a[:, 0, 0] = 0.0
+    a[-1, :, 4] = 0.0
+    inv = np.moveaxis(np.asarray(kn.inverse_small(jnp.asarray(np.moveaxis(a, 0, -1)))), -1, 0)
+    ref = np.linalg.inv(a[:-1])
+    err = np.abs(inv[:-1] - ref).max(axis=(1, 2)) / np.abs(ref).max(axis=(1, 2))
+    assert err.max() < 1e-9
+    assert not np.all(np.isfinite(inv[-1]))
+
+
+def test_reinverted_basis_inverts_the_basis_rows(lp_set):
+    """`_exchange.reinvert` after the grid stage in float32 (the 40 problems of `lp_set`,
+    9-28 product-form pivots each): binv G = I for the basis rows G to 1e-2 in
+    every segment (the rounding of a float32 inverse times the basis's condition), and x =
+    binv hb meets the basis rows to 1e-4 of their scale; the product form had drifted at
+    least 10 times further in some segment, so the check sees the drift it removes."""
+    from jaxqpso import _exact
+    from jaxqpso import _exchange as ex
+
+    ps, _ = lp_set
+    settings = ex.ExchangeSettings()
+    lay = ex.layout(10, settings.grid)
+    tol = ex._tolerance(jnp.float32)
+
+    @jax.jit
+    def check(p):
+        prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
+        with jax.numpy_rank_promotion("allow"), kn.cpu_forms():
+            offsets = ex.grid_offsets(lay, prob)
+            st = ex._initial_state(lay, prob, settings.penalty)
+            st = ex._pivot_loop(st, lambda s: ex._grid_row(lay, prob, offsets, s.x), 128, tol,
+                                True)  # fmt: skip
+            fresh = ex.reinvert(lay, prob, st)
+            g, h = ex._row_at(lay, prob, st.fam, st.tau, st.sgn)  # (vars, slots, B), (slots, B)
+        return st.binv, fresh.binv, fresh.x, g, h, st.pivots
+
+    old, new, x, g, h, pivots = (np.asarray(a, np.float64)
+                                 for a in check(_problem(ps, jnp.float32)))  # fmt: skip
+    assert pivots.mean() >= 10  # the product form has carried many pivots
+
+    def drift(binv):  # max |binv G - I| per segment; G[slot, var] = g[var, slot]
+        prod = np.einsum("vsb,swb->vwb", binv, np.moveaxis(g, 0, 1))
+        return np.abs(prod - np.eye(g.shape[0])[:, :, None]).max(axis=(0, 1))
+
+    assert drift(new).max() <= 1e-2  # 4.4e-3 measured: float32 rounding times the condition
+    assert drift(old).max() >= 10 * drift(new).max()  # 0.65 measured
+    resid = h - np.einsum("vsb,vb->sb", g, x)
+    assert np.abs(resid).max() <= 1e-4 * max(1.0, np.abs(h).max())
+
+
+# float32 problems on which the exchange with a product-form inverse only
+# (`ExchangeSettings(reinvert=0)`) stalled: problems 1949, 6202 and 4465 of
+# `reference.random_problems(1, 10000)` and 975 of the seed-7 tuning set
+# (bench/core_quality.py); its plans were 1.3 %, 1.4 % and 2.3 % above the dense LP's optimum,
+# and 4465's (15 % above) was not certified.
+STALLED_FLOAT32 = [
+    dict(p0=0.4498181768330854, v0=0.4133240408549577, a0=6.234552796736653,
+         p1=21.890334228183807, v1=8.310285218994698, a1=-16.73484104141581,
+         duration=3.5113326353172396, vmax=11.297481087819364, amax=76.12651891690062,
+         jmax=294.6573227375936),
+    dict(p0=-0.9504262320250383, v0=-0.17358357806760258, a0=-0.021981918439079554,
+         p1=-3.7047319868524786, v1=0.0, a1=0.0, duration=50.829758725071756,
+         vmax=0.22135386804906848, amax=0.04276228428504986, jmax=0.010125654825012835),
+    dict(p0=73.84384970151434, v0=-10.939550757982532, a0=0.0, p1=347.0656254412674,
+         v1=21.258521015233054, a1=-13.107795432262954, duration=21.740604724089614,
+         vmax=33.02783902596297, amax=16.513414823232406, jmax=11.598608093682687),
+    dict(p0=15.21376913360064, v0=-2.4341416114536054, a0=-2.245882141244322,
+         p1=-61.86757300419254, v1=12.746881489617248, a1=-6.591924860662314,
+         duration=23.42522701649421, vmax=16.238168428179215, amax=13.98985304966832,
+         jmax=12.580755716046534),
+]  # fmt: skip
+
+
+def test_float32_exchange_that_stalled_reaches_the_dense_lp():
+    """With the basis inverse computed afresh at each exchange round after the first
+    (`ExchangeSettings.reinvert`, the default 2), the float32 exact plans of
+    `STALLED_FLOAT32` are certified and within 1e-4 of the optimum of the dense LP (HiGHS,
+    1,001 points, on the problems as float32 stores them)."""
+    rows = {k: np.asarray([r[k] for r in STALLED_FLOAT32]) for k in FIELDS}
+    plan = plan_segments(_problem(rows, jnp.float32), key=jax.random.key(0), solver="exact",
+                         tile=8)  # fmt: skip
+    assert np.all(np.asarray(plan.feasible))
+    for i in range(len(STALLED_FLOAT32)):
+        seen = {k: float(np.float32(rows[k][i])) for k in FIELDS}
+        lp = reference.sampled_lp(seen, 10, 1001)
+        assert lp.status == "optimal"
+        assert abs(float(plan.peak_acceleration[i]) / lp.peak_acceleration - 1) <= 1e-4
+
+
 def test_single_segment_and_float32_float64_agree(request):
     # float32 before float64 is enabled: the float32 tile programme of the other small exact
     # plans here (with x64 enabled a float32 plan traces and compiles anew; that float32
