@@ -120,7 +120,7 @@ class ExchangeSettings(NamedTuple):
         1.0e-3, against 1.4e-2 with 0 (1 gave 9,981 and 1.0e-2; 3 9,978 and 1.0e-3); the
         tuning set's largest float32 gap fell from 2.3e-2 to 2.3e-4. The same speed within
         the noise (6,744 against 6,459 segments per CPU-second, interleaved; README,
-        "Solvers").
+        "Throughput, compilation and memory").
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
         feasible plan gets the plan of smallest relative violation (to within 1 / penalty).
@@ -805,7 +805,7 @@ def refine(lay: Layout, prob: Problem, st: _State, steps: int = 2) -> _State:
 def _reinvert_mode(settings: ExchangeSettings, dtype) -> int:
     """`settings.reinvert` in float32; 0 in float64, whose product-form inverse stays accurate
     (the quality sets' plans were the same with and without, and 2 cost 14 % of the exact
-    mode's speed there: README, "Solvers")."""
+    mode's speed there: README, "Throughput, compilation and memory")."""
     return settings.reinvert if dtype == jnp.float32 else 0
 
 
