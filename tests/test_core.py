@@ -203,6 +203,20 @@ def test_later_exchange_rounds_in_chunks_reach_the_dense_lp(x64, lp_set):
     assert gap.max() <= 1e-4 + 1e-6
 
 
+def _after_the_grid_stage(p, lay, settings):
+    """The exact solver's scaled problem of `p` (degree 10), its grid offsets and its state
+    after the grid stage (traced inside the caller's jit)."""
+    from jaxqpso import _exact
+    from jaxqpso import _exchange as ex
+
+    prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
+    offsets = ex.grid_offsets(lay, prob)
+    st = ex._initial_state(lay, prob, settings.penalty)
+    tol = ex._tolerance(p.duration.dtype)
+    st = ex._pivot_loop(st, lambda s: ex._grid_row(lay, prob, offsets, s.x), 128, tol, True)
+    return prob, offsets, st
+
+
 def test_repriced_rows_are_the_rows_of_the_lp(x64, lp_set):
     """Multiple pricing (`ExchangeSettings.repriced_pivots`): the candidate rows a pricing
     keeps, re-priced at the same x, give the pricing's own residuals (to 1e-12) and choose
@@ -211,7 +225,6 @@ def test_repriced_rows_are_the_rows_of_the_lp(x64, lp_set):
     there is its limit less its family's polynomial at its time, evaluated from the Bernstein
     coefficients as the pricing does (to 1e-12), so a re-priced pivot enters a true row of
     the semi-infinite LP (float64, the first 8 problems of `lp_set`, after the grid stage)."""
-    from jaxqpso import _exact
     from jaxqpso import _exchange as ex
 
     ps, _ = lp_set
@@ -221,12 +234,8 @@ def test_repriced_rows_are_the_rows_of_the_lp(x64, lp_set):
 
     @jax.jit
     def check(p):
-        prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
         with jax.numpy_rank_promotion("allow"), kn.cpu_forms():
-            offsets = ex.grid_offsets(lay, prob)
-            st = ex._initial_state(lay, prob, settings.penalty)
-            st = ex._pivot_loop(st, lambda s: ex._grid_row(lay, prob, offsets, s.x), 128, tol,
-                                True)  # fmt: skip
+            prob, offsets, st = _after_the_grid_stage(p, lay, settings)
             st = ex.refine(lay, prob, st)._replace(done=jnp.zeros_like(st.done))
             row, priced = ex._continuous_row(lay, prob, offsets, st, settings.polish_steps,
                                              keep=True)  # fmt: skip
@@ -596,22 +605,16 @@ def test_reinverted_basis_inverts_the_basis_rows(lp_set):
     every segment (the rounding of a float32 inverse times the basis's condition), and x =
     binv hb meets the basis rows to 1e-4 of their scale; the product form had drifted at
     least 10 times further in some segment, so the check sees the drift it removes."""
-    from jaxqpso import _exact
     from jaxqpso import _exchange as ex
 
     ps, _ = lp_set
     settings = ex.ExchangeSettings()
     lay = ex.layout(10, settings.grid)
-    tol = ex._tolerance(jnp.float32)
 
     @jax.jit
     def check(p):
-        prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
         with jax.numpy_rank_promotion("allow"), kn.cpu_forms():
-            offsets = ex.grid_offsets(lay, prob)
-            st = ex._initial_state(lay, prob, settings.penalty)
-            st = ex._pivot_loop(st, lambda s: ex._grid_row(lay, prob, offsets, s.x), 128, tol,
-                                True)  # fmt: skip
+            prob, _, st = _after_the_grid_stage(p, lay, settings)
             fresh = ex.reinvert(lay, prob, st)
             g, h = ex._row_at(lay, prob, st.fam, st.tau, st.sgn)  # (vars, slots, B), (slots, B)
         return st.binv, fresh.binv, fresh.x, g, h, st.pivots
