@@ -46,10 +46,11 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    Reinversion: in float32 each round after the first starts from the basis inverse
    computed afresh from its rows (`reinvert`, Gauss-Jordan per segment,
    `ExchangeSettings.reinvert`). The product-form inverse carries the rounding of every
-   pivot since the start (binv G - I up to 0.65 after the grid stage, against 4e-3 afresh:
-   tests/test_core.py), and `refine`, which corrects x through that same inverse, cannot
-   undo it: some exchanges stalled with the plan's acceleration 1-2 % above the optimum
-   (15 % in one, uncertified), which the fresh inverse resolves.
+   pivot since the start (after the grid stage binv G - I reached 0.65 in a check run,
+   against 4.4e-3 afresh; tests/test_core.py checks the drift is at least 10x), and
+   `refine`, which corrects x through that same inverse, cannot undo it: some exchanges
+   stalled with the plan's acceleration 1-2 % above the optimum (15 % in one, uncertified),
+   which the fresh inverse resolves.
 3. **Chunks.** The rounds run on chunks of `width` = B / 8 segments (at least 8): first the
    first `first_pivots` pivots of every chunk, each followed by the Newton finish; a segment
    whose plan then meets every row (to 10 x the tolerance) with nonnegative multipliers, or
@@ -111,16 +112,15 @@ class ExchangeSettings(NamedTuple):
         CPU-second than 0, with no problem of the quality sets missed that 0 certifies, and fewer
         missed among bench/verify.py's mixed problems (README, "Throughput, compilation and
         memory"); 1 was 1.07x faster, and 3 missed a float32 problem of seed 0.
-      reinvert: where, in float32, the basis inverse is computed afresh from the basis rows
-        (`reinvert`) instead of carried on in product form: 0 never, 1 at the start of the
-        later rounds, 2 at the start of every round after the first, 3 at the start of every
-        round (module docstring; float64 never: `_reinvert_mode`). 2: on 10,000 random
-        float32 problems (exact mode) 9,978 certified against 9,970 with 0, and among the 49
-        problems where the settings' plans differ the largest excess over the dense LP was
-        1.0e-3, against 1.4e-2 with 0 (1 gave 9,981 and 1.0e-2; 3 9,978 and 1.0e-3); the
-        tuning set's largest float32 gap fell from 2.3e-2 to 2.3e-4. The same speed within
-        the noise (6,744 against 6,459 segments per CPU-second, interleaved; README,
-        "Throughput, compilation and memory").
+      reinvert: in float32, start every exchange round after the first from the basis
+        inverse computed afresh from the basis rows (`reinvert`) instead of the one carried
+        on in product form (module docstring; never in float64: `_reinverts`). On 10,000
+        random float32 problems (exact mode) 9,978 certified against 9,970 without, and among
+        the 49 problems where the variants' plans differ the largest excess over the dense LP
+        was 1.0e-3 against 1.4e-2; the tuning set's largest float32 gap fell from 2.3e-2 to
+        2.3e-4; the same speed within the noise (6,744 against 6,459 segments per
+        CPU-second, interleaved). The variants tried are in README, "Throughput, compilation
+        and memory".
       polish_steps: Newton steps that locate each candidate maximum.
       penalty: weight of the least-violation variable sigma in the objective; a problem with no
         feasible plan gets the plan of smallest relative violation (to within 1 / penalty).
@@ -138,7 +138,7 @@ class ExchangeSettings(NamedTuple):
     polish_steps: int = 3
     penalty: float = 1e4
     repriced_pivots: int = 2
-    reinvert: int = 2
+    reinvert: bool = True
 
 
 class Layout(NamedTuple):
@@ -802,11 +802,12 @@ def refine(lay: Layout, prob: Problem, st: _State, steps: int = 2) -> _State:
     return st._replace(x=x, hb=hb)
 
 
-def _reinvert_mode(settings: ExchangeSettings, dtype) -> int:
-    """`settings.reinvert` in float32; 0 in float64, whose product-form inverse stays accurate
-    (the quality sets' plans were the same with and without, and 2 cost 14 % of the exact
-    mode's speed there: README, "Throughput, compilation and memory")."""
-    return settings.reinvert if dtype == jnp.float32 else 0
+def _reinverts(settings: ExchangeSettings, dtype) -> bool:
+    """`settings.reinvert` in float32; never in float64, whose product-form inverse stays
+    accurate (the quality sets' plans were the same with and without, and the fresh inverses
+    cost 14 % of the exact mode's speed there: README, "Throughput, compilation and
+    memory")."""
+    return bool(settings.reinvert) and dtype == jnp.float32
 
 
 def reinvert(lay: Layout, prob: Problem, st: _State) -> _State:
@@ -1091,7 +1092,7 @@ def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
     programme had 626 kernels, 566 with one copy). The values are those of `_finish` bit for
     bit (bench/bitwise.py)."""
     per = 8
-    mode = _reinvert_mode(settings, prob.coef.dtype)
+    fresh = _reinverts(settings, prob.coef.dtype)
 
     def price(st):
         return _continuous_row(lay, prob, offsets, st, settings.polish_steps,
@@ -1137,9 +1138,8 @@ def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
         # The finish prices its two points without a pivot: every segment is done, and the
         # pricing loop takes x and the basis rows from `points` (`_priced_pivots`).
         st = start(st0)
-        if mode >= 2:
-            again = ~fin & ((r > 0) if mode == 2 else True)
-            st = jax.lax.cond(again, lambda s: reinvert(lay, prob, s), lambda s: s, st)
+        if fresh:
+            st = jax.lax.cond(~fin & (r > 0), lambda s: reinvert(lay, prob, s), lambda s: s, st)
         st = st._replace(done=st.done | fin)
         points = [jnp.stack(a) for a in zip(*_finish_points(prep), strict=True)]
         st, v = _priced_pivots(lay, prob, st, price, jnp.where(fin, 1, per), tol, (*points, fin),
@@ -1222,9 +1222,6 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         sub_st = jax.lax.cond(
             early, lambda s: grid_stage(sub_prob, sub_offsets, s), lambda s: s, sub_st)
         sub_best = jax.tree_util.tree_map(lambda a, b: jnp.where(early, a, b), sub_st, sub_best)
-        if _reinvert_mode(settings, dtype) == 1:
-            sub_st = jax.lax.cond(
-                early, lambda s: s, lambda s: reinvert(lay, sub_prob, s), sub_st)
         r0 = jnp.where(early, 0, first).astype(jnp.int32)
         sub, res = _rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v), settings,
                            jnp.where(early, first, rounds), tol, valid)

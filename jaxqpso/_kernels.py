@@ -198,8 +198,8 @@ def inverse_small(a: jax.Array) -> jax.Array:
     pivoting, one column per trip of a `fori_loop`, elementwise over the trailing (segment)
     axes as in `solve_small` (rows are not swapped: the row that pivots on column k is
     recorded and holds row k of the inverse at the end). A zero pivot gives non-finite
-    entries, which the caller rejects (`_exchange.reinvert`). One trip costs a pass over the
-    n x 2n system: with n right-hand sides `solve_small` would cost n / 2 times as much."""
+    entries, which the caller rejects (`_exchange.reinvert`). One trip passes over the n x 2n
+    system; `solve_small` with n right-hand sides would pass over n (n + 1) columns."""
     n = a.shape[0]
     lead = (1,) * (a.ndim - 2)
     rows = jnp.arange(n).reshape((n,) + lead)

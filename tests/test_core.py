@@ -634,7 +634,7 @@ def test_reinverted_basis_inverts_the_basis_rows(lp_set):
 
 
 # float32 problems on which the exchange with a product-form inverse only
-# (`ExchangeSettings(reinvert=0)`) stalled: problems 1949, 6202 and 4465 of
+# (`ExchangeSettings(reinvert=False)`) stalled: problems 1949, 6202 and 4465 of
 # `reference.random_problems(1, 10000)` and 975 of the seed-7 tuning set
 # (bench/core_quality.py); its plans were 1.3 %, 1.4 % and 2.3 % above the dense LP's optimum,
 # and 4465's (15 % above) was not certified.
@@ -658,7 +658,7 @@ STALLED_FLOAT32 = [
 
 def test_float32_exchange_that_stalled_reaches_the_dense_lp():
     """With the basis inverse computed afresh at each exchange round after the first
-    (`ExchangeSettings.reinvert`, the default 2), the float32 exact plans of
+    (`ExchangeSettings.reinvert`, the default), the float32 exact plans of
     `STALLED_FLOAT32` are certified and within 1e-4 of the optimum of the dense LP (HiGHS,
     1,001 points, on the problems as float32 stores them)."""
     rows = {k: np.asarray([r[k] for r in STALLED_FLOAT32]) for k in FIELDS}
