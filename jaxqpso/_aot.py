@@ -4,10 +4,10 @@ JAX's persistent compilation cache skips XLA's compile in a second process, but 
 planner in Python, which is most of what a second `jaxqpso plan` of a few rows spends. With a
 folder set (`use_folder`; the CLI sets `$XDG_CACHE_HOME/jaxqpso/exported` unless `--no-cache`),
 the first process that plans with a given configuration and tile shape exports the traced tile
-programme there; later processes load it (milliseconds) instead of tracing it, and the
-persistent cache then supplies the compiled executable. The loaded programme is the exported
-module of the same function, compiled with the same options, so plans are the same as without
-it (tested bit for bit by the CLI tests).
+programme's three stages (`_segment._staged_tile`) there; later processes load them
+(milliseconds) instead of tracing them, and the persistent cache then supplies the compiled
+executables. A loaded stage is the exported module of the same function, compiled with the
+same options, so plans are the same as without it (tested bit for bit by the CLI tests).
 
 A file is named by a hash of everything the programme depends on: the versions of jaxqpso, jax
 and jaxlib, the backend, the static configuration, and the shapes, dtypes and tree structure of
@@ -39,6 +39,11 @@ def use_folder(folder: str | None) -> None:
     _FOLDER = folder if folder is None or available() else None
 
 
+def active() -> bool:
+    """Whether a folder is set (`use_folder`)."""
+    return _FOLDER is not None
+
+
 def available() -> bool:
     """Whether programmes can be serialized here (`jax.export` needs `flatbuffers`)."""
     return importlib.util.find_spec("flatbuffers") is not None
@@ -51,9 +56,9 @@ def _register() -> None:
     from jax import export
 
     from jaxqpso._problem import SegmentProblem
-    from jaxqpso._segment import SegmentPlan
+    from jaxqpso._segment import SegmentPlan, _Prepared
 
-    for cls in (SegmentProblem, SegmentPlan):
+    for cls in (SegmentProblem, SegmentPlan, _Prepared):
         export.register_namedtuple_serialization(cls, serialized_name=f"jaxqpso.{cls.__name__}")
     _REGISTERED = True
 
@@ -77,9 +82,10 @@ def _name(impl: Callable, options: dict | None, args: tuple, tile: int, static: 
 def tile_call(
     impl: Callable, compiler_options: dict | None, args: tuple, tile: int, static: dict
 ) -> Callable | None:
-    """A jitted call of the exported tile programme `impl(*args, tile=tile, **static)`, loaded
-    from the folder or exported into it; None where no folder is set or the configuration has
-    no stable name."""
+    """A jitted call of the exported programme `impl(*args, **static)` (a stage of the tile
+    programme of `tile` segments, `_segment._staged_tile`; `args` may be abstract), loaded from
+    the folder or exported into it; None where no folder is set or the configuration has no
+    stable name."""
     if _FOLDER is None or any(callable(v) for v in static.values()):
         return None
     name = _name(impl, compiler_options, args, tile, static)
@@ -98,7 +104,7 @@ def tile_call(
     except Exception:  # missing, cut short or from an incompatible build: export again
         exported = None
     if exported is None:
-        fn = jax.jit(partial(impl, tile=tile, **static))
+        fn = jax.jit(partial(impl, **static))
         try:
             exported = export.export(fn)(*args)
         except Exception:  # a configuration jax.export cannot serialize: trace as usual

@@ -291,80 +291,59 @@ def _benign(problems: SegmentProblem, valid: jax.Array) -> SegmentProblem:
                             for name, f in zip(SegmentProblem._fields, problems, strict=True)))
 
 
-class _Candidates(NamedTuple):
-    """The solvers' plans of one (B,) tile before certification (`_candidates`)."""
+class _Prepared(NamedTuple):
+    """A (B,) tile after its first stage (`_tile_prepare`): the screen, the swarm's plan."""
 
     valid: jax.Array  # (B,) rows that passed the in-jit screen
     safe: SegmentProblem  # the problems, invalid rows replaced by a benign one
-    plans: list  # (B, n + 1) coefficients per solver: the swarm's first, then the exact one
+    plans: tuple  # (B, n + 1) coefficients per solver: the swarm's first, then the exact one
     history: jax.Array  # (B, num_iters) the swarm's best objective per iteration
     history_violation: jax.Array  # (B, num_iters)
+    jerks: Any  # (j0, j1) boundary jerks for the exact solve with `jerk_ends`, else None
     objective_data: Any  # what the objective reads (None for the boundary jerks' data)
 
 
-def _candidates(problems, key, index_offset, objective_data, *, degree, objective, solver,
-                num_particles, num_iters, subdivisions, method, tie_break, margin, exact,
-                options, jerk_ends=False) -> _Candidates:  # fmt: skip
-    """The candidate plans of one (B,) tile, one per solver of `solver` (`_plan_tile`;
-    bench/swarm_budget.py certifies them one by one to count Deb's choices)."""
+@kn.backend_forms()
+def _tile_prepare(problems, key, index_offset, objective_data, *, degree, objective, solver,
+                  num_particles, num_iters, subdivisions, method, tie_break, options,
+                  jerk_ends=False) -> _Prepared:  # fmt: skip
+    """The first stage of a (B,) tile: the in-jit screen and, for the swarm's modes, the
+    swarm's plan."""
     dtype = problems.duration.dtype
     valid = _valid_rows(problems)
     safe = _benign(problems, valid)
     batch = problems.duration.shape[0]
-    plans = []
+    plans = ()
     if solver in ("swarm", "swarm+exact"):
         coeffs, history, history_v = _swarm_tile(
             safe, key, index_offset, objective_data, degree=degree, objective=objective,
             num_particles=num_particles, num_iters=num_iters, subdivisions=subdivisions,
             method=method, tie_break=tie_break, options=options,
         )
-        plans.append(coeffs)
+        plans = (coeffs,)
     else:
         history = jnp.zeros((batch, 0), dtype)
         history_v = jnp.zeros((batch, 0), dtype)
-    if solver in ("exact", "swarm+exact"):
-        jerks = None
-        if jerk_ends:
-            # Invalid rows plan a benign problem; their end jerks become 0 with it.
-            jerks = tuple(jnp.where(valid, objective_data[k], 0.0) for k in ("j0", "j1"))
-            objective_data = None
-        plans.append(exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
-                                  margin=margin, settings=exact, jerks=jerks))
-    return _Candidates(valid, safe, plans, history, history_v, objective_data)
+    jerks = None
+    if jerk_ends:
+        # Invalid rows plan a benign problem; their end jerks become 0 with it.
+        jerks = tuple(jnp.where(valid, objective_data[k], 0.0) for k in ("j0", "j1"))
+        objective_data = None
+    return _Prepared(valid, safe, plans, history, history_v, jerks, objective_data)
 
 
-@kn.backend_forms()  # the kernels' CPU forms where traced for the CPU (`_kernels.cpu_forms`)
-def _plan_tile(
-    problems: SegmentProblem,
-    key: jax.Array,
-    index_offset: jax.Array,
-    objective_data: Any,
-    *,
-    degree: int,
-    objective: str | Callable,
-    solver: str,
-    num_particles: int,
-    num_iters: int,
-    subdivisions: int,
-    method: str,
-    tie_break: float,
-    margin: float,
-    exact: ExchangeSettings,
-    options: tuple,
-    jerk_ends: bool = False,
-) -> SegmentPlan:
-    """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules.
+@kn.backend_forms()
+def _tile_exact(safe, jerks, *, degree, objective, tie_break, margin, exact) -> jax.Array:
+    """The exact solve of a (B,) tile (its second stage in the modes that use it)."""
+    return exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
+                        margin=margin, settings=exact, jerks=jerks)  # fmt: skip
 
-    With `jerk_ends` the per-segment data is {"j0": (B,), "j1": (B,)}: the boundary jerks the
-    exact solve meets (`plan_segments(boundary_jerk=...)`)."""
-    cands = _candidates(
-        problems, key, index_offset, objective_data, degree=degree, objective=objective,
-        solver=solver, num_particles=num_particles, num_iters=num_iters,
-        subdivisions=subdivisions, method=method, tie_break=tie_break, margin=margin,
-        exact=exact, options=options, jerk_ends=jerk_ends,
-    )  # fmt: skip
-    valid, safe, plans, history, history_v, objective_data = cands
-    batch = problems.duration.shape[0]
+
+@kn.backend_forms()
+def _tile_choose(prep: _Prepared, *, objective) -> SegmentPlan:
+    """The last stage of a (B,) tile: every candidate certified, the best by Deb's rules."""
+    safe, plans, objective_data = prep.safe, prep.plans, prep.objective_data
+    batch = safe.duration.shape[0]
     # One certificate call for every candidate (side by side on the batch axis).
     count = len(plans)
     both = SegmentProblem(*(jnp.concatenate([f] * count) for f in safe))
@@ -388,10 +367,61 @@ def _plan_tile(
         coeffs=coeffs,
         **cert._asdict(),  # the certificate's fields, by name
         objective=obj,
-        history=history,
-        history_violation=history_v,
+        history=prep.history,
+        history_violation=prep.history_violation,
     )
-    return _sanitised(plan, valid)
+    return _sanitised(plan, prep.valid)
+
+
+# The statics each stage takes (`_stage_static`): a stage is compiled again only when one of
+# its own statics changes (the exact stage is shared by swarm budgets, say).
+_PREPARE_STATIC = ("degree", "objective", "solver", "num_particles", "num_iters",
+                   "subdivisions", "method", "tie_break", "options", "jerk_ends")  # fmt: skip
+_EXACT_STATIC = ("degree", "objective", "tie_break", "margin", "exact")
+_CHOOSE_STATIC = ("objective",)
+
+
+def _stage_static(names: tuple, static: dict) -> dict:
+    return {k: static[k] for k in names if k in static}
+
+
+def _through_stages(stage_calls, args, solver: str):
+    """A tile's plans from its stages, `stage_calls(i, args)` running stage i (0: prepare, 1:
+    exact, 2: choose) on `args`: the one wiring of the stages, for running them and for
+    lowering them on abstract arguments (`_StagedTile.compile`)."""
+    prep = stage_calls(0, args)
+    if solver in ("exact", "swarm+exact"):
+        prep = prep._replace(plans=(*prep.plans, stage_calls(1, (prep.safe, prep.jerks))))
+    return stage_calls(2, (prep,))
+
+
+def _candidates(problems, key, index_offset, objective_data, *, degree, objective, solver,
+                num_particles, num_iters, subdivisions, method, tie_break, margin, exact,
+                options, jerk_ends=False) -> _Prepared:  # fmt: skip
+    """The candidate plans of one (B,) tile, one per solver of `solver` (`_plan_tile`;
+    bench/swarm_budget.py certifies them one by one to count Deb's choices)."""
+    prep = _tile_prepare(
+        problems, key, index_offset, objective_data, degree=degree, objective=objective,
+        solver=solver, num_particles=num_particles, num_iters=num_iters,
+        subdivisions=subdivisions, method=method, tie_break=tie_break, options=options,
+        jerk_ends=jerk_ends,
+    )  # fmt: skip
+    if solver in ("exact", "swarm+exact"):
+        coeffs = _tile_exact(prep.safe, prep.jerks, degree=degree, objective=objective,
+                             tie_break=tie_break, margin=margin, exact=exact)  # fmt: skip
+        prep = prep._replace(plans=(*prep.plans, coeffs))
+    return prep
+
+
+def _plan_tile(problems: SegmentProblem, key: jax.Array, index_offset: jax.Array,
+               objective_data: Any, **static) -> SegmentPlan:  # fmt: skip
+    """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules (the
+    three stages in one trace: inside a caller's transformation, `_plan_flat_impl`).
+
+    With `jerk_ends` the per-segment data is {"j0": (B,), "j1": (B,)}: the boundary jerks the
+    exact solve meets (`plan_segments(boundary_jerk=...)`)."""
+    prep = _candidates(problems, key, index_offset, objective_data, **static)
+    return _tile_choose(prep, objective=static["objective"])
 
 
 _STATIC = (
@@ -520,21 +550,87 @@ def set_quick_compile_tile(max_tile: int) -> int:
 
 
 _TILE_STATIC = ("tile", *_STATIC)
-
-
-def _tile_impl(problems, key, index_offset, objective_data, *, tile, **static):
-    del tile
-    return _plan_tile(problems, key, index_offset, objective_data, **static)
-
-
-_tile_plain = jax.jit(_tile_impl, static_argnames=_TILE_STATIC)
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
+
+# A tile programme on concrete arrays is three compiled programmes, one per stage (`_Stage`):
+# prepare (the screen and the swarm), the exact solve, and the choice. Their first call lowers
+# them in turn and compiles them side by side in threads (`_StagedTile.compile`): XLA compiles
+# a programme mostly on one core, and the three smaller programmes took less time to compile
+# than the one they replace even in turn (10 segments, float32, 2-core CPU, check runs: the
+# first call 12.1 s as one programme; two stages' compiles 7.6 to 9.0 s in turn, 5.2 to 5.8 s
+# side by side). Every value that crosses a stage boundary is an array the one programme
+# computed as well, so the plans are the same bits (bench/bitwise.py, README).
+_STAGES = (_tile_prepare, _tile_exact, _tile_choose)
+_STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _CHOOSE_STATIC)
 
 
 @functools.cache
-def _tile_cpu(options: tuple):
-    """The jitted CPU tile programme compiled with `options` (sorted (name, value) pairs)."""
-    return jax.jit(_tile_impl, static_argnames=_TILE_STATIC, compiler_options=dict(options))
+def _stage_jit(stage: int, options: tuple | None):
+    """Stage `stage`'s jitted function, compiled with `options` (sorted (name, value) pairs;
+    None: the backend's defaults)."""
+    kw = {} if options is None else {"compiler_options": dict(options)}
+    return jax.jit(_STAGES[stage], static_argnames=_STAGE_STATIC[stage], **kw)
+
+
+class _Stage(NamedTuple):
+    """One stage's call: a jitted function and the statics it is called with."""
+
+    fn: Callable
+    static: dict
+
+    def __call__(self, *args):
+        return self.fn(*args, **self.static)
+
+    def lower(self, *args):
+        return self.fn.lower(*args, **self.static)
+
+
+class _StagedTile(NamedTuple):
+    """A tile programme on concrete arrays: its stages' calls, wired by `_through_stages`."""
+
+    stages: tuple  # (prepare, exact, choose); each `_Stage` or a loaded `_aot` programme
+    solver: str
+
+    def __call__(self, *args):
+        return _through_stages(lambda i, a: self.stages[i](*a), args, self.solver)
+
+    def compile(self, args) -> None:
+        """Compile the stages for `args` (their jits keep what they compiled): each is lowered
+        (traced) in this thread, on the previous stages' abstract outputs, then all are
+        compiled side by side, one thread each."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        lowered = []
+
+        def lower(i, a):
+            lowered.append(self.stages[i].lower(*a))
+            return lowered[-1].out_info  # the outputs' shapes and dtypes
+
+        _through_stages(lower, args, self.solver)
+        with ThreadPoolExecutor(len(lowered), thread_name_prefix="jaxqpso-compile") as pool:
+            list(pool.map(lambda low: low.compile(), lowered))
+
+
+def _staged_tile(options: dict | None, args: tuple, tile: int, static: dict) -> _StagedTile:
+    """The stages of the tile programme for `args` and `static`, compiled with `options`;
+    stages exported by an earlier process are loaded where the CLI keeps them (`_aot`)."""
+    from jaxqpso import _aot
+
+    opts = None if options is None else tuple(sorted(options.items()))
+    if not _aot.active():
+        stages = tuple(_Stage(_stage_jit(i, opts), _stage_static(_STAGE_STATIC[i], static))
+                       for i in range(3))  # fmt: skip
+        return _StagedTile(stages, static["solver"])
+    stages = [None, None, None]
+
+    def stage(i, a):
+        own = _stage_static(_STAGE_STATIC[i], static)
+        call = _aot.tile_call(_STAGES[i], options, a, tile, own)
+        stages[i] = _Stage(_stage_jit(i, opts), own) if call is None else call
+        return stages[i].lower(*a).out_info  # the next stage's arguments, abstract
+
+    _through_stages(stage, args, static["solver"])
+    return _StagedTile(tuple(stages), static["solver"])
 
 
 def cpu_compiler_options() -> dict:
@@ -574,7 +670,7 @@ def _trace_context():
         return None
 
 
-_WARM: set = set()  # tile programmes this process has called (`_signature`)
+_WARM: set = set()  # tile programmes this process has compiled (`_signature`)
 
 
 def _signature(args, options, tile: int, static: dict):
@@ -598,9 +694,10 @@ def _tile_workers(count: int) -> int:
 def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     """Plan (B,) segments, B a multiple of `tile`.
 
-    Called with concrete arrays, each tile is one call of the compiled tile programme, so one
-    programme per tile size serves every batch size. On the CPU the tiles after the first run
-    in `_tile_workers` threads (on other backends they are dispatched asynchronously in turn).
+    Called with concrete arrays, each tile is one call of the compiled tile programme (its
+    three stages, `_StagedTile`, compiled side by side at the first call), so one programme per
+    tile size serves every batch size. On the CPU the tiles run in `_tile_workers` threads (on
+    other backends they are dispatched asynchronously in turn).
     Inside a caller's transformation (jit, vmap, grad) the tiles run as a `lax.map`.
 
     The tile programmes contain no custom calls (the small solves are plain `jnp`,
@@ -615,7 +712,6 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
         return _plan_flat_traced(problems, key, offset, objective_data, tile=tile, **static)
     cpu = jax.default_backend() == "cpu"
     options = _cpu_options(static["solver"], tile) if cpu else None
-    fn = _tile_plain if options is None else _tile_cpu(tuple(sorted(options.items())))
     batch = problems.duration.shape[0]
     if cpu and batch != tile and len(jax.local_devices()) == 1:
         # The tiles' rows are sliced on the host: slicing a jax array is one dispatched
@@ -644,12 +740,11 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
         )
 
     first = tile_args(0)
-    # A programme exported by an earlier process, where the CLI keeps them (_aot).
-    from jaxqpso import _aot
-
-    call = _aot.tile_call(_tile_impl, options, first, tile, static)
-    if call is None:
-        call = functools.partial(fn, tile=tile, **static)
+    call = _staged_tile(options, first, tile, static)
+    signature = _signature(first, options, tile, static)
+    if signature not in _WARM:
+        call.compile(first)
+        _WARM.add(signature)
     starts = list(range(0, batch, tile))
     workers = _tile_workers(len(starts)) if cpu else 1
     context = _trace_context() if workers > 1 else None
@@ -657,13 +752,6 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
         parts = [call(*(first if s == 0 else tile_args(s))) for s in starts]
     else:
         from concurrent.futures import ThreadPoolExecutor
-
-        signature = _signature(first, options, tile, static)
-        parts = []
-        if signature not in _WARM:
-            parts.append(call(*first))  # traces and compiles once, in this thread
-            starts = starts[1:]
-        _WARM.add(signature)
 
         def run(start):
             # A thread keyed differently (a caller's thread-local configuration) would trace
@@ -674,8 +762,8 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
 
         with ThreadPoolExecutor(workers, thread_name_prefix="jaxqpso-tile") as pool:
             done = list(pool.map(run, starts))
-        parts += [call(*tile_args(s)) if r is None else r
-                  for s, r in zip(starts, done, strict=True)]  # fmt: skip
+        parts = [call(*tile_args(s)) if r is None else r
+                 for s, r in zip(starts, done, strict=True)]  # fmt: skip
     return _join_rows(parts)
 
 

@@ -242,7 +242,8 @@ def test_plan_keeps_compiled_planners_in_the_user_cache(tmp_path, env):
     folder = tmp_path / "xdg" / "jaxqpso" / "jax"
     assert folder.is_dir() and any(folder.iterdir())
     exported = list((tmp_path / "xdg" / "jaxqpso" / "exported").glob("*.jax-exported"))
-    assert len(exported) == 1, exported  # one tile programme
+    # One tile programme: the swarm alone has two stages (prepare, choose; `_staged_tile`).
+    assert len(exported) == 2, exported
     second = run(fresh, "plan", src, "-o", tmp_path / "2.json", "-q", *quick)
     assert second.returncode == 0, second.stderr
     assert (tmp_path / "2.json").read_bytes() == (tmp_path / "1.json").read_bytes()

@@ -107,7 +107,8 @@ def test_figure_has_units_limits_ids_and_infeasible_marks():
 
 
 def test_exported_tile_programmes_are_reused_and_rebuilt(tmp_path):
-    """With a folder set, a tile programme is exported once (one file), loaded from the file by
+    """With a folder set, a tile programme is exported once (one file per stage: two for the
+    swarm alone, `_segment._staged_tile`), loaded from the files by
     a later call (as a new process would), and gives the plans of the ordinary path bit for bit;
     a file cut short is exported again. Custom objectives are not exported."""
     pytest.importorskip("flatbuffers")
@@ -123,8 +124,8 @@ def test_exported_tile_programmes_are_reused_and_rebuilt(tmp_path):
         _aot.use_folder(str(tmp_path))
         _aot._LOADED.clear()
         first = jaxqpso.plan_segments(problems, **options)
-        files = list(tmp_path.glob("*.jax-exported"))
-        assert len(files) == 1
+        files = sorted(tmp_path.glob("*.jax-exported"))
+        assert len(files) == 2
         _aot._LOADED.clear()  # as in a new process: read from the file
         files[0].write_bytes(files[0].read_bytes())  # unchanged
         loaded = jaxqpso.plan_segments(problems, **options)
@@ -136,7 +137,7 @@ def test_exported_tile_programmes_are_reused_and_rebuilt(tmp_path):
             for name in plain._fields:
                 np.testing.assert_array_equal(getattr(plan, name), getattr(plain, name), name)
         custom = jaxqpso.plan_segments(problems, objective=lambda c, p, d: (c**2).sum(), **options)
-        assert len(list(tmp_path.glob("*.jax-exported"))) == 1 and custom.coeffs.shape[0] == 8
+        assert len(list(tmp_path.glob("*.jax-exported"))) == 2 and custom.coeffs.shape[0] == 8
     finally:
         _aot.use_folder(None)
         _aot._LOADED.clear()
