@@ -299,7 +299,6 @@ class _Prepared(NamedTuple):
     plans: tuple  # (B, n + 1) coefficients per solver: the swarm's first, then the exact one
     history: jax.Array  # (B, num_iters) the swarm's best objective per iteration
     history_violation: jax.Array  # (B, num_iters)
-    jerks: Any  # (j0, j1) boundary jerks for the exact solve with `jerk_ends`, else None
     objective_data: Any  # what the objective reads (None for the boundary jerks' data)
 
 
@@ -324,17 +323,23 @@ def _tile_prepare(problems, key, index_offset, objective_data, *, degree, object
     else:
         history = jnp.zeros((batch, 0), dtype)
         history_v = jnp.zeros((batch, 0), dtype)
-    jerks = None
-    if jerk_ends:
-        # Invalid rows plan a benign problem; their end jerks become 0 with it.
-        jerks = tuple(jnp.where(valid, objective_data[k], 0.0) for k in ("j0", "j1"))
+    if jerk_ends:  # the boundary jerks are the exact stage's data (`_tile_exact`)
         objective_data = None
-    return _Prepared(valid, safe, plans, history, history_v, jerks, objective_data)
+    return _Prepared(valid, safe, plans, history, history_v, objective_data)
 
 
 @kn.backend_forms()
-def _tile_exact(safe, jerks, *, degree, objective, tie_break, margin, exact) -> jax.Array:
-    """The exact solve of a (B,) tile (its second stage in the modes that use it)."""
+def _tile_exact(problems, jerk_data, *, degree, objective, tie_break, margin, exact,
+                jerk_ends=False) -> jax.Array:  # fmt: skip
+    """The exact solve of a (B,) tile, a stage of its own that needs nothing of the swarm's
+    (`_through_stages`). It screens the rows itself (a few elementwise operations, the same
+    values as `_tile_prepare`'s). With `jerk_ends`, `jerk_data` is {"j0": (B,), "j1": (B,)}."""
+    valid = _valid_rows(problems)
+    safe = _benign(problems, valid)
+    jerks = None
+    if jerk_ends:
+        # Invalid rows plan a benign problem; their end jerks become 0 with it.
+        jerks = tuple(jnp.where(valid, jerk_data[k], 0.0) for k in ("j0", "j1"))
     return exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
                         margin=margin, settings=exact, jerks=jerks)  # fmt: skip
 
@@ -377,7 +382,7 @@ def _tile_choose(prep: _Prepared, *, objective) -> SegmentPlan:
 # its own statics changes (the exact stage is shared by swarm budgets, say).
 _PREPARE_STATIC = ("degree", "objective", "solver", "num_particles", "num_iters",
                    "subdivisions", "method", "tie_break", "options", "jerk_ends")  # fmt: skip
-_EXACT_STATIC = ("degree", "objective", "tie_break", "margin", "exact")
+_EXACT_STATIC = ("degree", "objective", "tie_break", "margin", "exact", "jerk_ends")
 _CHOOSE_STATIC = ("objective",)
 
 
@@ -385,13 +390,19 @@ def _stage_static(names: tuple, static: dict) -> dict:
     return {k: static[k] for k in names if k in static}
 
 
-def _through_stages(stage_calls, args, solver: str):
+def _through_stages(stage_calls, args, solver: str, jerk_ends: bool):
     """A tile's plans from its stages, `stage_calls(i, args)` running stage i (0: prepare, 1:
     exact, 2: choose) on `args`: the one wiring of the stages, for running them and for
-    lowering them on abstract arguments (`_StagedTile.compile`)."""
-    prep = stage_calls(0, args)
+    lowering them on abstract arguments (`_StagedTile.compile`). The exact stage goes first:
+    it depends on the tile's arguments alone, so it is dispatched (and compiled) while the
+    swarm's stage is traced."""
+    problems, _, _, objective_data = args
+    exact = None
     if solver in ("exact", "swarm+exact"):
-        prep = prep._replace(plans=(*prep.plans, stage_calls(1, (prep.safe, prep.jerks))))
+        exact = stage_calls(1, (problems, objective_data if jerk_ends else None))
+    prep = stage_calls(0, args)
+    if exact is not None:
+        prep = prep._replace(plans=(*prep.plans, exact))
     return stage_calls(2, (prep,))
 
 
@@ -407,8 +418,9 @@ def _candidates(problems, key, index_offset, objective_data, *, degree, objectiv
         jerk_ends=jerk_ends,
     )  # fmt: skip
     if solver in ("exact", "swarm+exact"):
-        coeffs = _tile_exact(prep.safe, prep.jerks, degree=degree, objective=objective,
-                             tie_break=tie_break, margin=margin, exact=exact)  # fmt: skip
+        coeffs = _tile_exact(problems, objective_data if jerk_ends else None, degree=degree,
+                             objective=objective, tie_break=tie_break, margin=margin,
+                             exact=exact, jerk_ends=jerk_ends)  # fmt: skip
         prep = prep._replace(plans=(*prep.plans, coeffs))
     return prep
 
@@ -590,25 +602,30 @@ class _StagedTile(NamedTuple):
 
     stages: tuple  # (prepare, exact, choose); each `_Stage` or a loaded `_aot` programme
     solver: str
+    jerk_ends: bool
 
     def __call__(self, *args):
-        return _through_stages(lambda i, a: self.stages[i](*a), args, self.solver)
+        return _through_stages(lambda i, a: self.stages[i](*a), args, self.solver,
+                               self.jerk_ends)  # fmt: skip
 
     def compile(self, args) -> None:
         """Compile the stages for `args` (their jits keep what they compiled): each is lowered
-        (traced) in this thread, on the previous stages' abstract outputs, then all are
-        compiled side by side, one thread each."""
+        (traced) in this thread, on the abstract outputs of the stages before it, and compiled
+        in a thread of its own from then on, so that the others are traced and compiled while
+        the exact stage, the largest, compiles."""
         from concurrent.futures import ThreadPoolExecutor
 
-        lowered = []
+        with ThreadPoolExecutor(3, thread_name_prefix="jaxqpso-compile") as pool:
+            compiling = []
 
-        def lower(i, a):
-            lowered.append(self.stages[i].lower(*a))
-            return lowered[-1].out_info  # the outputs' shapes and dtypes
+            def lower(i, a):
+                low = self.stages[i].lower(*a)
+                compiling.append(pool.submit(low.compile))
+                return low.out_info  # the outputs' shapes and dtypes
 
-        _through_stages(lower, args, self.solver)
-        with ThreadPoolExecutor(len(lowered), thread_name_prefix="jaxqpso-compile") as pool:
-            list(pool.map(lambda low: low.compile(), lowered))
+            _through_stages(lower, args, self.solver, self.jerk_ends)
+            for done in compiling:
+                done.result()
 
 
 def _staged_tile(options: dict | None, args: tuple, tile: int, static: dict) -> _StagedTile:
@@ -620,7 +637,7 @@ def _staged_tile(options: dict | None, args: tuple, tile: int, static: dict) -> 
     if not _aot.active():
         stages = tuple(_Stage(_stage_jit(i, opts), _stage_static(_STAGE_STATIC[i], static))
                        for i in range(3))  # fmt: skip
-        return _StagedTile(stages, static["solver"])
+        return _StagedTile(stages, static["solver"], static.get("jerk_ends", False))
     stages = [None, None, None]
 
     def stage(i, a):
@@ -629,8 +646,8 @@ def _staged_tile(options: dict | None, args: tuple, tile: int, static: dict) -> 
         stages[i] = _Stage(_stage_jit(i, opts), own) if call is None else call
         return stages[i].lower(*a).out_info  # the next stage's arguments, abstract
 
-    _through_stages(stage, args, static["solver"])
-    return _StagedTile(tuple(stages), static["solver"])
+    _through_stages(stage, args, static["solver"], static.get("jerk_ends", False))
+    return _StagedTile(tuple(stages), static["solver"], static.get("jerk_ends", False))
 
 
 def cpu_compiler_options() -> dict:
