@@ -4,7 +4,7 @@ JAX's persistent compilation cache skips XLA's compile in a second process, but 
 planner in Python, which is most of what a second `jaxqpso plan` of a few rows spends. With a
 folder set (`use_folder`; the CLI sets `$XDG_CACHE_HOME/jaxqpso/exported` unless `--no-cache`),
 the first process that plans with a given configuration and tile shape exports the traced tile
-programme's three stages (`_segment._staged_tile`) there; later processes load them
+programme's stages (`_segment._staged_tile`) there; later processes load them
 (milliseconds) instead of tracing them, and the persistent cache then supplies the compiled
 executables. A loaded stage is the exported module of the same function, compiled with the
 same options, so plans are the same as without it (tested bit for bit by the CLI tests).
@@ -55,10 +55,11 @@ def _register() -> None:
         return
     from jax import export
 
+    from jaxqpso._exchange import Problem, _State
     from jaxqpso._problem import SegmentProblem
     from jaxqpso._segment import SegmentPlan, _Prepared
 
-    for cls in (SegmentProblem, SegmentPlan, _Prepared):
+    for cls in (SegmentProblem, SegmentPlan, _Prepared, Problem, _State):
         export.register_namedtuple_serialization(cls, serialized_name=f"jaxqpso.{cls.__name__}")
     _REGISTERED = True
 

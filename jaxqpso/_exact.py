@@ -157,6 +157,36 @@ def exact_coeffs(
     n = degree
     prob, bp, scale = scaled_problem(problems, n, objective, tie_break, margin, jerks)
     x = _solve_x(n, settings.grid, jerks is not None, settings, prob)
+    return _coefficients(problems, bp, scale, x, n, jerks)
+
+
+@kn.batch_minor
+def exact_grid(problems: SegmentProblem, *, degree: int, objective: str, tie_break: float,
+               margin: float, settings: ex.ExchangeSettings, jerks=None) -> tuple:  # fmt: skip
+    """The first part of `exact_coeffs` (its primal, undifferentiated): the scaled LP and every
+    segment's state after the grid stage (`_exchange.grid_stage`), for `exact_rounds`.
+
+    `_segment` compiles the two parts as programmes of their own, side by side; their values
+    are those of `exact_coeffs` bit for bit (bench/bitwise.py)."""
+    prob, bp, scale = scaled_problem(problems, degree, objective, tie_break, margin, jerks)
+    lay = ex.layout(degree, settings.grid, jerks is not None)
+    offsets, st = ex.grid_stage(lay, prob, settings)
+    return prob, bp, scale, offsets, st
+
+
+@kn.batch_minor
+def exact_rounds(problems: SegmentProblem, grid: tuple, *, degree: int,
+                 settings: ex.ExchangeSettings, jerks=None) -> jax.Array:  # fmt: skip
+    """The second part of `exact_coeffs`: the exchange rounds and the finish from `exact_grid`'s
+    output, and the coefficients."""
+    prob, bp, scale, offsets, st = grid
+    lay = ex.layout(degree, settings.grid, jerks is not None)
+    x = ex.exchange(lay, prob, offsets, st, settings).x
+    return _coefficients(problems, bp, scale, x, degree, jerks)
+
+
+def _coefficients(problems, bp, scale, x, n: int, jerks) -> jax.Array:
+    """(B, n + 1) physical coefficients from the solve's x (k, B) (`exact_coeffs`)."""
     _, null = bz.affine_parametrisation(n, jerks is not None)
     b = bp + kn.cmv(null, x[: null.shape[1]])
     coeffs = (b * scale[None]).T

@@ -1165,13 +1165,20 @@ def _columns(tree, idx):
     return jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=-1), tree)
 
 
-def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
-    """Solve a tile of segment LPs (batch-minor `Problem`); see the module docstring."""
+def _chunking(batch: int) -> tuple[int, int]:
+    """(width, jobs): the chunks of `width` segments the exchange's first rounds run in."""
+    width = min(batch, max(8, batch // 8))
+    return width, -(-batch // width)
+
+
+def grid_stage(lay: Layout, prob: Problem, settings: ExchangeSettings) -> tuple:
+    """The first part of `solve`: the grid stage of every segment, in the chunks of the first
+    rounds. Returns (offsets, state), the grid's offsets and each segment's state after it."""
     tol = _tolerance(prob.coef.dtype)
     offsets = grid_offsets(lay, prob)
     st = _initial_state(lay, prob, settings.penalty)
 
-    def grid_stage(prob, offsets, st):
+    def stage(prob, offsets, st):
         # The grid stage, and the fine grid's after it, then `refine`.
         st = _pivot_loop(
             st, lambda st: _grid_row(lay, prob, offsets, st.x), settings.max_pivots, tol, True
@@ -1187,12 +1194,39 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
             )
         return refine(lay, prob, st)
 
+    batch = st.done.shape[0]
+    width, jobs = _chunking(batch)
+    lane = jnp.arange(width, dtype=jnp.int32)
+
+    def job(j, st):
+        # One chunk of `width` segments: over the whole tile the grid stage's loop ran until
+        # the tile's slowest segment was done (a finished segment's state no longer changes,
+        # so the plans are the same bits: bench/bitwise.py).
+        idx = j * width + lane
+        valid = idx < batch
+        sub_prob, sub_offsets, sub_st = _columns((prob, offsets, st), jnp.minimum(idx, batch - 1))
+        sub_st = stage(sub_prob, sub_offsets, sub_st._replace(done=sub_st.done | ~valid))
+        put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
+        return jax.tree_util.tree_map(lambda a, b: a.at[..., put].set(b, mode="drop"), st, sub_st)
+
+    return offsets, jax.lax.fori_loop(0, jobs, job, st)
+
+
+def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
+    """Solve a tile of segment LPs (batch-minor `Problem`); see the module docstring."""
+    return exchange(lay, prob, *grid_stage(lay, prob, settings), settings)
+
+
+def exchange(lay: Layout, prob: Problem, offsets, st: _State,
+             settings: ExchangeSettings) -> Solution:  # fmt: skip
+    """The second part of `solve`: the exchange rounds and the finish, from the states after
+    the grid stage (`grid_stage`)."""
+    tol = _tolerance(prob.coef.dtype)
     rounds = max(1, -(-settings.exchange_pivots // 8))
     first = min(rounds, max(1, -(-settings.first_pivots // 8)))
     batch = st.done.shape[0]
-    width = min(batch, max(8, batch // 8))
+    width, jobs = _chunking(batch)
     lane = jnp.arange(width, dtype=jnp.int32)
-    jobs = -(-batch // width)  # chunks of the first rounds; those of the later rounds follow
     dtype = st.x.dtype
     inf = jnp.full((batch,), jnp.inf, dtype)
     tree = (st, st, inf)  # each segment's exchange state, best state and least violation
@@ -1216,11 +1250,6 @@ def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:
         cols = jnp.minimum(idx, batch - 1)
         sub_prob, sub_offsets, (sub_st, sub_best, sub_v) = _columns((prob, offsets, tree), cols)
         sub_st = sub_st._replace(done=sub_st.done | ~valid)
-        # The grid stage runs in the chunks of the first rounds: over the whole tile its loop
-        # ran until the tile's slowest segment was done (a finished segment's state no longer
-        # changes, so the plans are the same bits: bench/bitwise.py).
-        sub_st = jax.lax.cond(
-            early, lambda s: grid_stage(sub_prob, sub_offsets, s), lambda s: s, sub_st)
         sub_best = jax.tree_util.tree_map(lambda a, b: jnp.where(early, a, b), sub_st, sub_best)
         r0 = jnp.where(early, 0, first).astype(jnp.int32)
         sub, res = _rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v), settings,

@@ -36,7 +36,7 @@ import numpy as np
 from jaxqpso import _bernstein as bz
 from jaxqpso import _certificate
 from jaxqpso import _kernels as kn
-from jaxqpso._exact import MARGIN, PEAK_OBJECTIVES, exact_coeffs
+from jaxqpso._exact import MARGIN, PEAK_OBJECTIVES, exact_coeffs, exact_grid, exact_rounds
 from jaxqpso._exchange import ExchangeSettings
 from jaxqpso._problem import SegmentProblem, float_dtype
 from jaxqpso._swarm_common import deb_better
@@ -331,17 +331,42 @@ def _tile_prepare(problems, key, index_offset, objective_data, *, degree, object
 @kn.backend_forms()
 def _tile_exact(problems, jerk_data, *, degree, objective, tie_break, margin, exact,
                 jerk_ends=False) -> jax.Array:  # fmt: skip
-    """The exact solve of a (B,) tile, a stage of its own that needs nothing of the swarm's
-    (`_through_stages`). It screens the rows itself (a few elementwise operations, the same
-    values as `_tile_prepare`'s). With `jerk_ends`, `jerk_data` is {"j0": (B,), "j1": (B,)}."""
+    """The exact solve of a (B,) tile in one trace (`_candidates`); on concrete arrays it runs
+    as two stages, `_tile_exact_grid` and `_tile_exact_rounds`, which need nothing of the
+    swarm's (`_through_stages`). Each screens the rows itself (a few elementwise operations,
+    the same values as `_tile_prepare`'s). With `jerk_ends`, `jerk_data` is {"j0": (B,), "j1":
+    (B,)}."""
+    safe, jerks = _exact_rows(problems, jerk_data, jerk_ends)
+    return exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
+                        margin=margin, settings=exact, jerks=jerks)  # fmt: skip
+
+
+def _exact_rows(problems, jerk_data, jerk_ends: bool):
+    """The rows the exact solve plans (invalid ones benign) and their end jerks, or None."""
     valid = _valid_rows(problems)
     safe = _benign(problems, valid)
     jerks = None
     if jerk_ends:
         # Invalid rows plan a benign problem; their end jerks become 0 with it.
         jerks = tuple(jnp.where(valid, jerk_data[k], 0.0) for k in ("j0", "j1"))
-    return exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
-                        margin=margin, settings=exact, jerks=jerks)  # fmt: skip
+    return safe, jerks
+
+
+@kn.backend_forms()
+def _tile_exact_grid(problems, jerk_data, *, degree, objective, tie_break, margin, exact,
+                     jerk_ends=False) -> tuple:  # fmt: skip
+    """`_tile_exact` up to the end of the grid stage (`_exact.exact_grid`): a stage of the
+    tile programme on concrete arrays."""
+    safe, jerks = _exact_rows(problems, jerk_data, jerk_ends)
+    return exact_grid(safe, degree=degree, objective=objective, tie_break=tie_break,
+                      margin=margin, settings=exact, jerks=jerks)  # fmt: skip
+
+
+@kn.backend_forms()
+def _tile_exact_rounds(problems, jerk_data, grid, *, degree, exact, jerk_ends=False):
+    """The rest of `_tile_exact` from `_tile_exact_grid`'s output (`_exact.exact_rounds`)."""
+    safe, jerks = _exact_rows(problems, jerk_data, jerk_ends)
+    return exact_rounds(safe, grid, degree=degree, settings=exact, jerks=jerks)
 
 
 @kn.backend_forms()
@@ -379,10 +404,12 @@ def _tile_choose(prep: _Prepared, *, objective) -> SegmentPlan:
 
 
 # The statics each stage takes (`_stage_static`): a stage is compiled again only when one of
-# its own statics changes (the exact stage is shared by swarm budgets, say).
+# its own statics changes (the exact solve's stages serve the exact mode and the default
+# pipeline alike, and every swarm budget).
 _PREPARE_STATIC = ("degree", "objective", "solver", "num_particles", "num_iters",
                    "subdivisions", "method", "tie_break", "options", "jerk_ends")  # fmt: skip
 _EXACT_STATIC = ("degree", "objective", "tie_break", "margin", "exact", "jerk_ends")
+_ROUNDS_STATIC = ("degree", "exact", "jerk_ends")
 _CHOOSE_STATIC = ("objective",)
 
 
@@ -391,19 +418,21 @@ def _stage_static(names: tuple, static: dict) -> dict:
 
 
 def _through_stages(stage_calls, args, solver: str, jerk_ends: bool):
-    """A tile's plans from its stages, `stage_calls(i, args)` running stage i (0: prepare, 1:
-    exact, 2: choose) on `args`: the one wiring of the stages, for running them and for
-    lowering them on abstract arguments (`_StagedTile.compile`). The exact stage goes first:
-    it depends on the tile's arguments alone, so it is dispatched (and compiled) while the
-    swarm's stage is traced."""
+    """A tile's plans from its stages, `stage_calls(i, args)` running stage i (0: prepare, 1
+    and 2: the exact solve's grid stage and its rounds, 3: choose) on `args`: the one wiring
+    of the stages, for running them and for lowering them on abstract arguments
+    (`_StagedTile.compile`). The exact solve goes first: it depends on the tile's arguments
+    alone, so it is dispatched (and compiled) while the swarm's stage is traced."""
     problems, _, _, objective_data = args
     exact = None
     if solver in ("exact", "swarm+exact"):
-        exact = stage_calls(1, (problems, objective_data if jerk_ends else None))
+        data = objective_data if jerk_ends else None
+        grid = stage_calls(1, (problems, data))
+        exact = stage_calls(2, (problems, data, grid))
     prep = stage_calls(0, args)
     if exact is not None:
         prep = prep._replace(plans=(*prep.plans, exact))
-    return stage_calls(2, (prep,))
+    return stage_calls(3, (prep,))
 
 
 def _candidates(problems, key, index_offset, objective_data, *, degree, objective, solver,
@@ -428,7 +457,7 @@ def _candidates(problems, key, index_offset, objective_data, *, degree, objectiv
 def _plan_tile(problems: SegmentProblem, key: jax.Array, index_offset: jax.Array,
                objective_data: Any, **static) -> SegmentPlan:  # fmt: skip
     """Plans of one (B,) tile: the solver's candidates, certified, the best by Deb's rules (the
-    three stages in one trace: inside a caller's transformation, `_plan_flat_impl`).
+    stages in one trace: inside a caller's transformation, `_plan_flat_impl`).
 
     With `jerk_ends` the per-segment data is {"j0": (B,), "j1": (B,)}: the boundary jerks the
     exact solve meets (`plan_segments(boundary_jerk=...)`)."""
@@ -564,16 +593,17 @@ def set_quick_compile_tile(max_tile: int) -> int:
 _TILE_STATIC = ("tile", *_STATIC)
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
-# A tile programme on concrete arrays is three compiled programmes, one per stage (`_Stage`):
-# prepare (the screen and the swarm), the exact solve, and the choice. Their first call lowers
-# them in turn and compiles them side by side in threads (`_StagedTile.compile`): XLA compiles
-# a programme mostly on one core, and the three smaller programmes took less time to compile
-# than the one they replace even in turn (10 segments, float32, 2-core CPU, check runs: the
-# first call 12.1 s as one programme; two stages' compiles 7.6 to 9.0 s in turn, 5.2 to 5.8 s
-# side by side). Every value that crosses a stage boundary is an array the one programme
-# computed as well, so the plans are the same bits (bench/bitwise.py, README).
-_STAGES = (_tile_prepare, _tile_exact, _tile_choose)
-_STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _CHOOSE_STATIC)
+# A tile programme on concrete arrays is four compiled programmes, one per stage (`_Stage`):
+# the exact solve's grid stage and its exchange rounds (`_exact.exact_grid`, `exact_rounds`),
+# the screen and the swarm (`_tile_prepare`), and the choice (`_tile_choose`). At their first
+# call each is lowered (traced) in turn and compiled in a thread of its own from then on
+# (`_StagedTile.compile`): XLA compiles a programme mostly on one core, so the others compile
+# while the largest, the rounds, does. At run time the exact and the swarm's stages of a tile
+# run side by side. Every value that crosses a stage boundary is an array the one programme
+# computed as well, so the plans are the same bits (bench/bitwise.py; the measurements are in
+# README, "Throughput, compilation and memory").
+_STAGES = (_tile_prepare, _tile_exact_grid, _tile_exact_rounds, _tile_choose)
+_STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _ROUNDS_STATIC, _CHOOSE_STATIC)
 
 
 @functools.cache
@@ -600,7 +630,7 @@ class _Stage(NamedTuple):
 class _StagedTile(NamedTuple):
     """A tile programme on concrete arrays: its stages' calls, wired by `_through_stages`."""
 
-    stages: tuple  # (prepare, exact, choose); each `_Stage` or a loaded `_aot` programme
+    stages: tuple  # `_STAGES`' calls; each a `_Stage` or a loaded `_aot` programme
     solver: str
     jerk_ends: bool
 
@@ -615,7 +645,7 @@ class _StagedTile(NamedTuple):
         the exact stage, the largest, compiles."""
         from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(3, thread_name_prefix="jaxqpso-compile") as pool:
+        with ThreadPoolExecutor(len(_STAGES), thread_name_prefix="jaxqpso-compile") as pool:
             compiling = []
 
             def lower(i, a):
@@ -636,9 +666,9 @@ def _staged_tile(options: dict | None, args: tuple, tile: int, static: dict) -> 
     opts = None if options is None else tuple(sorted(options.items()))
     if not _aot.active():
         stages = tuple(_Stage(_stage_jit(i, opts), _stage_static(_STAGE_STATIC[i], static))
-                       for i in range(3))  # fmt: skip
+                       for i in range(len(_STAGES)))  # fmt: skip
         return _StagedTile(stages, static["solver"], static.get("jerk_ends", False))
-    stages = [None, None, None]
+    stages = [None] * len(_STAGES)
 
     def stage(i, a):
         own = _stage_static(_STAGE_STATIC[i], static)
@@ -712,7 +742,7 @@ def _plan_flat(problems, key, index_offset, objective_data, *, tile, **static):
     """Plan (B,) segments, B a multiple of `tile`.
 
     Called with concrete arrays, each tile is one call of the compiled tile programme (its
-    three stages, `_StagedTile`, compiled side by side at the first call), so one programme per
+    stages, `_StagedTile`, compiled side by side at the first call), so one programme per
     tile size serves every batch size. On the CPU the tiles run in `_tile_workers` threads (on
     other backends they are dispatched asynchronously in turn).
     Inside a caller's transformation (jit, vmap, grad) the tiles run as a `lax.map`.

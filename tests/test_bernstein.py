@@ -130,7 +130,7 @@ def test_max_abs_is_the_continuous_maximum(x64):
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_chained_powers_trace_the_same_bits(x64, dtype):
-    """Inside `_kernels.cpu_forms` (programmes traced for the CPU, `_segment._plan_tile`)
+    """Inside `_kernels.cpu_forms` (programmes traced for the CPU: every stage of a tile programme)
     basis_values builds its powers as chains of products, not as the masked product reduction:
     the same values and derivatives bit for bit, compiled with every set of CPU options the
     tile programmes use, and no product reduction left in the traced programme."""

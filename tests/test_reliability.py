@@ -171,7 +171,8 @@ def test_inside_jit_invalid_rows_are_flagged_and_outputs_nan_free(exact_in_jit):
     rows[6]["vmax"] = -800.0
     problem = problem_of(rows)
     # The exact solver alone: the handling of invalid rows is common to every solver
-    # (_segment._plan_tile), and it compiles in half the time of the default pipeline.
+    # (_segment._plan_tile and the stages it is made of), and it compiles in half the time of
+    # the default pipeline.
     kw = dict(solver="exact", tile=8)
     plan = host(exact_in_jit(problem, jax.random.key(0)))
     for name, x in plan._asdict().items():

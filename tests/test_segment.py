@@ -198,6 +198,34 @@ def test_batch_shapes_jit_and_no_retrace():
     np.testing.assert_allclose(np.asarray(first), np.asarray(plan.peak_acceleration), rtol=1e-5)
 
 
+def test_a_tile_programme_compiles_each_stage_once():
+    """A tile programme's first call compiles each of its stages once (lowered in turn and
+    compiled in threads, `_segment._StagedTile.compile`), and a call on new data compiles
+    none again: the stages' jits keep what the threads compiled. (A configuration no other
+    test plans: the swarm alone at degree 6, in a tile of 1.)"""
+    from jax import monitoring
+
+    compiled = []
+
+    def listen(name, duration, **kw):
+        if name == "/jax/core/compile/backend_compile_duration":
+            compiled.append(kw.get("fun_name", ""))
+
+    prob = SegmentProblem(*(jnp.float32(v) for v in (0, 0, 0, 1, 0, 0, 2, 10, 10, 100)))
+    kw = dict(degree=6, solver="swarm", num_particles=3, num_iters=2, tile=1)
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        plan_segments(prob, key=jax.random.key(0), **kw)
+        first = [name for name in compiled if "_tile_" in name]
+        compiled.clear()
+        plan = plan_segments(prob._replace(p1=jnp.float32(0.5)), key=jax.random.key(1), **kw)
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    assert sorted(first) == ["jit(_tile_choose)", "jit(_tile_prepare)"], first
+    assert not [name for name in compiled if "_tile_" in name], compiled
+    assert plan.coeffs.shape == (7,) and bool(jnp.all(jnp.isfinite(plan.coeffs)))
+
+
 def test_a_callers_jit_on_the_cpu_traces_the_cpu_forms_and_takes_the_options():
     """Inside a caller's jit on the CPU the planner traces the kernels' CPU forms (no variadic
     argmin left in the programme), and `cpu_compiler_options` are the tile programmes' YNNPACK
