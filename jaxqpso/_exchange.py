@@ -15,11 +15,13 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    brings in the most violated grid row and drops the row chosen by the ratio test; the basis
    inverse is updated in product form. This is Remez's exchange algorithm in linear
    programming form: the dual objective never decreases, and a segment is finished when no
-   grid row is violated. The stage is a `while_loop` over a chunk of the first rounds (3.)
-   that stops when every segment of the chunk is finished (a finished segment's state no
-   longer changes, so a result does not depend on the other segments of its chunk); over the
-   whole tile it ran until the tile's slowest segment was done (the exact mode planned 6 %
-   more segments/s in chunks, the same bits: README).
+   grid row is violated. The stage (`grid_stage`) runs on the chunks of the first rounds
+   (3.), one after the other, each a `while_loop` that stops when every segment of the chunk
+   is finished (a finished segment's state no longer changes, so a result does not depend on
+   the other segments of its chunk); over the whole tile it ran until the tile's slowest
+   segment was done (the exact mode planned 6 % more segments/s in chunks, the same bits:
+   README). `solve` is `grid_stage` and then `exchange` (2. and 3.), which the tile
+   programme on concrete arrays compiles as programmes of their own (`_segment`).
 2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8, whose
    entering row is found in continuous time:
    the candidates are the maxima of each family near each basis row, near each family's
