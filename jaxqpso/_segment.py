@@ -417,41 +417,33 @@ def _stage_static(names: tuple, static: dict) -> dict:
     return {k: static[k] for k in names if k in static}
 
 
-def _through_stages(stage_calls, args, solver: str, jerk_ends: bool):
-    """A tile's plans from its stages, `stage_calls(i, args)` running stage i (0: prepare, 1
-    and 2: the exact solve's grid stage and its rounds, 3: choose) on `args`: the one wiring
-    of the stages, for running them and for lowering them on abstract arguments
-    (`_StagedTile.compile`). The exact solve goes first: it depends on the tile's arguments
-    alone, so it is dispatched (and compiled) while the swarm's stage is traced."""
+def _through_stages(prepare, exact, choose, args, solver: str, jerk_ends: bool):
+    """A tile's plans from its stages: `prepare(*args)`, `exact(problems, jerk_data)` and
+    `choose(prepared)`. The one wiring of the stages, for the tile traced as one programme
+    (`_plan_tile`), for the compiled stages (`_StagedTile`) and for lowering those on abstract
+    arguments (`_StagedTile.compile`). The exact solve goes first: it depends on the tile's
+    arguments alone, so it is dispatched (and compiled) while the swarm's stage is traced."""
     problems, _, _, objective_data = args
-    exact = None
+    plan = None
     if solver in ("exact", "swarm+exact"):
-        data = objective_data if jerk_ends else None
-        grid = stage_calls(1, (problems, data))
-        exact = stage_calls(2, (problems, data, grid))
-    prep = stage_calls(0, args)
-    if exact is not None:
-        prep = prep._replace(plans=(*prep.plans, exact))
-    return stage_calls(3, (prep,))
+        plan = exact(problems, objective_data if jerk_ends else None)
+    prep = prepare(*args)
+    if plan is not None:
+        prep = prep._replace(plans=(*prep.plans, plan))
+    return choose(prep)
 
 
-def _candidates(problems, key, index_offset, objective_data, *, degree, objective, solver,
-                num_particles, num_iters, subdivisions, method, tie_break, margin, exact,
-                options, jerk_ends=False) -> _Prepared:  # fmt: skip
-    """The candidate plans of one (B,) tile, one per solver of `solver` (`_plan_tile`;
-    bench/swarm_budget.py certifies them one by one to count Deb's choices)."""
-    prep = _tile_prepare(
-        problems, key, index_offset, objective_data, degree=degree, objective=objective,
-        solver=solver, num_particles=num_particles, num_iters=num_iters,
-        subdivisions=subdivisions, method=method, tie_break=tie_break, options=options,
-        jerk_ends=jerk_ends,
+def _candidates(problems, key, index_offset, objective_data, **static) -> _Prepared:
+    """The candidate plans of one (B,) tile, one per solver of `solver`, traced in the
+    caller's programme (`_plan_tile`; bench/swarm_budget.py certifies them one by one to count
+    Deb's choices)."""
+    return _through_stages(
+        functools.partial(_tile_prepare, **_stage_static(_PREPARE_STATIC, static)),
+        functools.partial(_tile_exact, **_stage_static(_EXACT_STATIC, static)),
+        lambda prep: prep,
+        (problems, key, index_offset, objective_data),
+        static["solver"], static.get("jerk_ends", False),
     )  # fmt: skip
-    if solver in ("exact", "swarm+exact"):
-        coeffs = _tile_exact(problems, objective_data if jerk_ends else None, degree=degree,
-                             objective=objective, tie_break=tie_break, margin=margin,
-                             exact=exact, jerk_ends=jerk_ends)  # fmt: skip
-        prep = prep._replace(plans=(*prep.plans, coeffs))
-    return prep
 
 
 def _plan_tile(problems: SegmentProblem, key: jax.Array, index_offset: jax.Array,
@@ -599,9 +591,9 @@ _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 # call each is lowered (traced) in turn and compiled in a thread of its own from then on
 # (`_StagedTile.compile`): XLA compiles a programme mostly on one core, so the others compile
 # while the largest, the rounds, does. At run time the exact and the swarm's stages of a tile
-# run side by side. Every value that crosses a stage boundary is an array the one programme
-# computed as well, so the plans are the same bits (bench/bitwise.py; the measurements are in
-# README, "Throughput, compilation and memory").
+# are dispatched without waiting for each other (README). Every value that crosses a stage
+# boundary is an array the one programme computed as well, so the plans are the same bits
+# (bench/bitwise.py; the measurements are in README, "Throughput, compilation and memory").
 _STAGES = (_tile_prepare, _tile_exact_grid, _tile_exact_rounds, _tile_choose)
 _STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _ROUNDS_STATIC, _CHOOSE_STATIC)
 
@@ -630,13 +622,21 @@ class _Stage(NamedTuple):
 class _StagedTile(NamedTuple):
     """A tile programme on concrete arrays: its stages' calls, wired by `_through_stages`."""
 
-    stages: tuple  # `_STAGES`' calls; each a `_Stage` or a loaded `_aot` programme
+    stages: list  # `_STAGES`' calls; each a `_Stage` or a loaded `_aot` programme
     solver: str
     jerk_ends: bool
 
     def __call__(self, *args):
-        return _through_stages(lambda i, a: self.stages[i](*a), args, self.solver,
-                               self.jerk_ends)  # fmt: skip
+        return self.wired(lambda i, *a: self.stages[i](*a), args)
+
+    def wired(self, call, args):
+        """`_through_stages` with stage i run as `call(i, *its arguments)` (0: prepare, 1 and
+        2: the exact solve's grid stage and its rounds, 3: choose)."""
+        def exact(problems, data):
+            return call(2, problems, data, call(1, problems, data))
+
+        return _through_stages(functools.partial(call, 0), exact, functools.partial(call, 3),
+                               args, self.solver, self.jerk_ends)  # fmt: skip
 
     def compile(self, args) -> None:
         """Compile the stages for `args` (their jits keep what they compiled): each is lowered
@@ -648,12 +648,12 @@ class _StagedTile(NamedTuple):
         with ThreadPoolExecutor(len(_STAGES), thread_name_prefix="jaxqpso-compile") as pool:
             compiling = []
 
-            def lower(i, a):
+            def lower(i, *a):
                 low = self.stages[i].lower(*a)
                 compiling.append(pool.submit(low.compile))
                 return low.out_info  # the outputs' shapes and dtypes
 
-            _through_stages(lower, args, self.solver, self.jerk_ends)
+            self.wired(lower, args)
             for done in compiling:
                 done.result()
 
@@ -664,20 +664,20 @@ def _staged_tile(options: dict | None, args: tuple, tile: int, static: dict) -> 
     from jaxqpso import _aot
 
     opts = None if options is None else tuple(sorted(options.items()))
+    stages = [_Stage(_stage_jit(i, opts), _stage_static(_STAGE_STATIC[i], static))
+              for i in range(len(_STAGES))]  # fmt: skip
+    tiled = _StagedTile(stages, static["solver"], static.get("jerk_ends", False))
     if not _aot.active():
-        stages = tuple(_Stage(_stage_jit(i, opts), _stage_static(_STAGE_STATIC[i], static))
-                       for i in range(len(_STAGES)))  # fmt: skip
-        return _StagedTile(stages, static["solver"], static.get("jerk_ends", False))
-    stages = [None] * len(_STAGES)
+        return tiled
 
-    def stage(i, a):
-        own = _stage_static(_STAGE_STATIC[i], static)
-        call = _aot.tile_call(_STAGES[i], options, a, tile, own)
-        stages[i] = _Stage(_stage_jit(i, opts), own) if call is None else call
+    def stage(i, *a):
+        call = _aot.tile_call(_STAGES[i], options, a, tile, stages[i].static)
+        if call is not None:
+            stages[i] = call
         return stages[i].lower(*a).out_info  # the next stage's arguments, abstract
 
-    _through_stages(stage, args, static["solver"], static.get("jerk_ends", False))
-    return _StagedTile(tuple(stages), static["solver"], static.get("jerk_ends", False))
+    tiled.wired(stage, args)
+    return tiled
 
 
 def cpu_compiler_options() -> dict:

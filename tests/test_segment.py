@@ -226,6 +226,36 @@ def test_a_tile_programme_compiles_each_stage_once():
     assert plan.coeffs.shape == (7,) and bool(jnp.all(jnp.isfinite(plan.coeffs)))
 
 
+def test_the_exact_mode_and_the_default_pipeline_share_the_exact_stages():
+    """The exact solve's stages take their own statics only, so after the exact mode has
+    planned a tile shape, the default pipeline (swarm+exact) of that shape compiles its swarm
+    and choice stages and not the exact solve again. (Degree 6 in a tile of 1: a shape no
+    other test plans.)"""
+    from jax import monitoring
+
+    compiled = []
+
+    def listen(name, duration, **kw):
+        if name == "/jax/core/compile/backend_compile_duration":
+            compiled.append(kw.get("fun_name", ""))
+
+    prob = SegmentProblem(*(jnp.float32(v) for v in (0, 0, 0, 1, 0, 0, 2, 10, 10, 100)))
+    kw = dict(degree=6, tile=1, num_particles=3, num_iters=2)
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        exact = plan_segments(prob, key=jax.random.key(0), solver="exact", **kw)
+        first = [name for name in compiled if "_tile_" in name]
+        compiled.clear()
+        both = plan_segments(prob, key=jax.random.key(0), solver="swarm+exact", **kw)
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    assert "jit(_tile_exact_rounds)" in first and "jit(_tile_exact_grid)" in first, first
+    later = [name for name in compiled if "_tile_" in name]
+    assert sorted(later) == ["jit(_tile_choose)", "jit(_tile_prepare)"], later
+    # Deb's rules never prefer a plan of larger certified violation.
+    assert float(both.max_violation) <= float(exact.max_violation)
+
+
 def test_a_callers_jit_on_the_cpu_traces_the_cpu_forms_and_takes_the_options():
     """Inside a caller's jit on the CPU the planner traces the kernels' CPU forms (no variadic
     argmin left in the programme), and `cpu_compiler_options` are the tile programmes' YNNPACK
