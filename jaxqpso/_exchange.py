@@ -584,10 +584,11 @@ def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: fl
         return st, upd, r.at[slot].set(row.r), priced
 
     r0 = jnp.zeros((2,) + st.done.shape, st.x.dtype)
-    priced = None
-    if repriced:  # the first trip prices in full: any value of the right shape starts it
-        shapes = jax.eval_shape(lambda s: price(s)[1], st)
-        priced = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    # The first trip prices in full: any value of the right shape starts the carry. Written
+    # out, not `jax.eval_shape(price)`, which traced the whole pricing once more (0.2 s of a
+    # first call's tracing, on its critical path); the loop refuses a carry whose shapes differ
+    # from what `price` returns.
+    priced = _no_priced(st) if repriced else None
     st, _, r, _ = jax.lax.fori_loop(0, count + 1, body, (st, _no_update(st), r0, priced))
     return st, jnp.maximum(-r, 0.0)
 
@@ -746,6 +747,16 @@ class _Priced(NamedTuple):
     fam: jax.Array  # (C, B) int32
     tau: jax.Array  # (C, B)
     sgn: jax.Array  # (C, B)
+
+
+def _no_priced(st: _State) -> _Priced:
+    """Zeros shaped as the `_Priced` rows of a pricing at `st`: C = 9 + k candidates
+    (`_candidates`: three grid points per family, then the basis rows)."""
+    k, batch = st.x.shape
+    c = 3 * 3 + k
+    zero = jnp.zeros((c, batch), st.x.dtype)
+    return _Priced(jnp.zeros((k, c, batch), st.x.dtype), zero, jnp.zeros((c, batch), jnp.int32),
+                   zero, zero)  # fmt: skip
 
 
 def _continuous_row(lay: Layout, prob: Problem, offsets, st: _State, steps: int,
@@ -1008,6 +1019,17 @@ class _Prepared(NamedTuple):
     pts_n: _Points
 
 
+def _no_prepared(best: _State) -> _Prepared:
+    """Zeros shaped as `_finish_prepare`'s output for `best` (the rounds' loop starts its carry
+    with them; written out, not `jax.eval_shape`, which traced the finish once more: 0.3 s of a
+    first call's tracing)."""
+    st = jax.tree_util.tree_map(jnp.zeros_like, best)
+    ints = jnp.zeros_like(best.fam)
+    pts = _Points(ints, ints, st.tau, st.tau, st.tau)
+    scalar = st.x[0]
+    return _Prepared(st, pts, scalar, st.x, jnp.zeros_like(best.done), scalar, pts)
+
+
 def _finish_prepare(lay, prob, best: _State, settings) -> _Prepared:
     """`_finish` up to its pricing: refinement, active points, Newton's steps."""
     st = refine(lay, prob, best)
@@ -1154,7 +1176,7 @@ def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
         return st, r, best, best_v, finished | fin, prep, jnp.where(fin, v, v_fin)
 
     _, _, best0, best_v0 = carry
-    prep0 = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(finish_trip, best0, None))
+    prep0 = _no_prepared(best0)  # replaced by the finish's trip before it is read
     v0 = jnp.zeros((2,) + best_v0.shape, best_v0.dtype)
     out = jax.lax.while_loop(lambda c: ~c[4], body, (*carry, jnp.asarray(False), prep0, v0))
     st, r, best, best_v, _, prep, v = out
