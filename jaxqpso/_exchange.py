@@ -15,13 +15,14 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    brings in the most violated grid row and drops the row chosen by the ratio test; the basis
    inverse is updated in product form. This is Remez's exchange algorithm in linear
    programming form: the dual objective never decreases, and a segment is finished when no
-   grid row is violated. The stage (`grid_stage`) runs on the chunks of the first rounds
-   (3.), one after the other, each a `while_loop` that stops when every segment of the chunk
-   is finished (a finished segment's state no longer changes, so a result does not depend on
-   the other segments of its chunk); over the whole tile it ran until the tile's slowest
-   segment was done (the exact mode planned 6 % more segments/s in chunks, the same bits:
-   README). `solve` is `grid_stage` and then `exchange` (2. and 3.), which the tile
-   programme on concrete arrays compiles as programmes of their own (`_segment`).
+   grid row is violated. The stage (`grid_stage`) runs as jobs of 8 pivot trips, each on the
+   first `width` segments (those of a chunk of the first rounds, 3.) that are not finished
+   (`_grid_jobs`): a finished segment's state no longer changes, so a result does not depend
+   on the other segments of its job. Over the whole tile the stage ran until the tile's
+   slowest segment was done, and over fixed chunks until each chunk's slowest was (the
+   exact mode planned 6 % more segments/s in chunks than over the tile; the jobs: README).
+   `solve` is `grid_stage` and then `exchange` (2. and 3.), which the tile programme on
+   concrete arrays compiles as programmes of their own (`_segment`).
 2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8, whose
    entering row is found in continuous time:
    the candidates are the maxima of each family near each basis row, near each family's
@@ -1195,45 +1196,94 @@ def _chunking(batch: int) -> tuple[int, int]:
     return width, -(-batch // width)
 
 
+_GRID_TRIPS = 8  # pivot trips of one grid-stage job (`_grid_jobs`)
+
+
+def _grid_trips(st: _State, price, trips, count: int, per: int, tol: float) -> tuple:
+    """Up to `per` trips of `_pivot_loop`'s until-done loop, each segment stopping at `count`
+    trips in all (`trips`: (B,) int32, its trips so far while not finished). Returns the state
+    after the pending change of the inverse (as `_pivot_loop`) and the trips.
+
+    A segment that resumes here after an earlier call resumes as the loop it left: its x is
+    binv @ hb, which is what that loop's next trip would have computed (`_apply`), and a
+    segment at its cap is left as it was (its last pending change applied), where the loop
+    would have stopped."""
+    carry = (st, _no_update(st), trips, jnp.int32(0))
+
+    def body(carry):
+        st, upd, trips, it = carry
+        applied = _apply(st, upd)
+        st = applied._replace(x=jnp.where(it == 0, st.x, applied.x))  # as `_pivot_loop`
+        capped = trips >= count
+        new, upd = _plan(st._replace(done=st.done | capped), price(st), tol)
+        new = new._replace(done=jnp.where(capped, st.done, new.done))
+        upd = jax.tree_util.tree_map(lambda u: jnp.where(capped, 0.0, u), upd)
+        return new, upd, trips + (~st.done & ~capped).astype(jnp.int32), it + 1
+
+    def cond(carry):
+        st, _, trips, it = carry
+        return jnp.any(~st.done & (trips < count)) & (it < per)
+
+    st, upd, trips, _ = jax.lax.while_loop(cond, body, carry)
+    return _apply(st, upd), trips
+
+
+def _grid_jobs(lay: Layout, prob: Problem, offsets, st: _State, count: int, tol: float):
+    """`_pivot_loop(..., until_done=True)` on the grid rows of every segment, as jobs of
+    `_GRID_TRIPS` trips on `width` segments (`_chunking`) gathered from those not yet finished.
+
+    A chunk's loop runs until its slowest segment is done, and a finished segment's state no
+    longer changes; so the chunks' loops (an earlier form) ran about twice the trips the
+    segments needed (15.8 pivots per segment on average, 41-46 in the slowest of each 64,
+    `reference.random_problems(3, 512)`, float32). Here each job takes the first `width`
+    unfinished segments, so a segment waits at most a job's trips for the others. Every segment
+    runs the same trips, in the same order, as in one loop of its own: the same bits
+    (bench/bitwise.py). A tile of no more than one chunk runs as one loop, as before."""
+    batch = st.done.shape[0]
+    width, jobs = _chunking(batch)
+    trips = jnp.zeros((batch,), jnp.int32)
+    if jobs == 1:
+        return _grid_trips(st, lambda s: _grid_row(lay, prob, offsets, s.x), trips, count, count,
+                           tol)[0]  # fmt: skip
+
+    def job(c):
+        st, trips, pending = c
+        (idx,) = jnp.nonzero(pending, size=width, fill_value=batch)
+        valid = idx < batch
+        cols = jnp.minimum(idx, batch - 1)
+        sub_prob, sub_offsets, sub_st, sub_trips = _columns((prob, offsets, st, trips), cols)
+        sub_st = sub_st._replace(done=sub_st.done | ~valid)
+        sub_st, sub_trips = _grid_trips(
+            sub_st, lambda s: _grid_row(lay, sub_prob, sub_offsets, s.x), sub_trips, count,
+            _GRID_TRIPS, tol,
+        )
+        put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
+
+        def scatter(a, b):
+            return a.at[..., put].set(b, mode="drop")
+
+        st, trips = jax.tree_util.tree_map(scatter, (st, trips), (sub_st, sub_trips))
+        pending = pending.at[put].set(~sub_st.done & (sub_trips < count), mode="drop")
+        return st, trips, pending
+
+    st, _, _ = jax.lax.while_loop(lambda c: jnp.any(c[2]), job, (st, trips, ~st.done))
+    return st
+
+
 def grid_stage(lay: Layout, prob: Problem, settings: ExchangeSettings) -> tuple:
-    """The first part of `solve`: the grid stage of every segment, in the chunks of the first
-    rounds. Returns (offsets, state), the grid's offsets and each segment's state after it."""
+    """The first part of `solve`: the grid stage of every segment (`_grid_jobs`), then the fine
+    grid's (`fine_grid`), then `refine`. Returns (offsets, state), the grid's offsets and each
+    segment's state after it."""
     tol = _tolerance(prob.coef.dtype)
     offsets = grid_offsets(lay, prob)
     st = _initial_state(lay, prob, settings.penalty)
-
-    def stage(prob, offsets, st):
-        # The grid stage, and the fine grid's after it, then `refine`.
-        st = _pivot_loop(
-            st, lambda st: _grid_row(lay, prob, offsets, st.x), settings.max_pivots, tol, True
-        )
-        if settings.fine_grid:
-            fine = fine_layout(lay, settings.fine_grid)
-            fine_offsets = grid_offsets(fine, prob)
-            st = refine(lay, prob, st)
-            st = _pivot_loop(
-                st._replace(done=jnp.zeros_like(st.done)),
-                lambda st: _grid_row(fine, prob, fine_offsets, st.x), settings.max_pivots, tol,
-                True,
-            )
-        return refine(lay, prob, st)
-
-    batch = st.done.shape[0]
-    width, jobs = _chunking(batch)
-    lane = jnp.arange(width, dtype=jnp.int32)
-
-    def job(j, st):
-        # One chunk of `width` segments: over the whole tile the grid stage's loop ran until
-        # the tile's slowest segment was done (a finished segment's state no longer changes,
-        # so the plans are the same bits: bench/bitwise.py).
-        idx = j * width + lane
-        valid = idx < batch
-        sub_prob, sub_offsets, sub_st = _columns((prob, offsets, st), jnp.minimum(idx, batch - 1))
-        sub_st = stage(sub_prob, sub_offsets, sub_st._replace(done=sub_st.done | ~valid))
-        put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
-        return jax.tree_util.tree_map(lambda a, b: a.at[..., put].set(b, mode="drop"), st, sub_st)
-
-    return offsets, jax.lax.fori_loop(0, jobs, job, st)
+    st = _grid_jobs(lay, prob, offsets, st, settings.max_pivots, tol)
+    if settings.fine_grid:
+        fine = fine_layout(lay, settings.fine_grid)
+        st = refine(lay, prob, st)
+        st = st._replace(done=jnp.zeros_like(st.done))
+        st = _grid_jobs(fine, prob, grid_offsets(fine, prob), st, settings.max_pivots, tol)
+    return offsets, refine(lay, prob, st)
 
 
 def solve(lay: Layout, prob: Problem, settings: ExchangeSettings) -> Solution:

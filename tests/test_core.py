@@ -217,6 +217,49 @@ def _after_the_grid_stage(p, lay, settings):
     return prob, offsets, st
 
 
+@pytest.mark.parametrize("count", [128, 20])
+def test_grid_jobs_leave_each_segment_as_its_chunks_loop_did(count):
+    """The grid stage's jobs (`_exchange._grid_jobs`: 8 trips at a time on the first `width`
+    unfinished segments) leave every segment in the state that an until-done loop over its
+    chunk of `width` segments (`_pivot_loop`, the earlier form) leaves it in, bit for bit, also
+    where the trips' cap stops segments before they are done (count 20: a fifth of the
+    segments, some of them in the middle of a job beside others that came to it with fewer
+    trips). Float32, 128 random problems, chunks and jobs of 16. The reference loops run on
+    the jobs' width: one loop over a whole batch of 96 rounded binv differently from chunks of
+    12 in a check run (XLA:CPU compiles another width to other instructions)."""
+    from jaxqpso import _exact
+    from jaxqpso import _exchange as ex
+
+    p = _problem(reference.random_problems(5, 128), jnp.float32)
+    settings = ex.ExchangeSettings()
+    lay = ex.layout(10, settings.grid)
+    tol = ex._tolerance(jnp.float32)
+    width, chunks = ex._chunking(128)
+    assert (width, chunks) == (16, 8)
+
+    @jax.jit
+    def both(p):
+        with jax.numpy_rank_promotion("allow"), kn.cpu_forms():
+            prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-5, _exact.MARGIN)
+            offsets = ex.grid_offsets(lay, prob)
+            st = ex._initial_state(lay, prob, settings.penalty)
+            jobs = ex._grid_jobs(lay, prob, offsets, st, count, tol)
+            loops = []
+            for c in range(chunks):
+                cols = jnp.arange(c * width, (c + 1) * width)
+                sub_prob, sub_offsets, sub_st = ex._columns((prob, offsets, st), cols)
+                price = lambda s, q=sub_prob, o=sub_offsets: ex._grid_row(lay, q, o, s.x)  # noqa: E731
+                loops.append(ex._pivot_loop(sub_st, price, count, tol, True))
+            loop = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=-1), *loops)
+            return jobs, loop
+
+    jobs, loop = both(p)
+    done = np.asarray(loop.done)
+    assert done.all() if count == 128 else not done.all()  # the cap is what is tested
+    for name, a, b in zip(loop._fields, jobs, loop, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+
+
 def test_repriced_rows_are_the_rows_of_the_lp(x64, lp_set):
     """Multiple pricing (`ExchangeSettings.repriced_pivots`): the candidate rows a pricing
     keeps, re-priced at the same x, give the pricing's own residuals (to 1e-12) and choose
