@@ -506,7 +506,11 @@ def _apply(st: _State, upd: _Update) -> _State:
 
 def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) -> _State:
     """Pivots with entering rows from `price(state) -> _Row`: `count` of them, or (with
-    `until_done`) until every segment is finished or `count` is reached."""
+    `until_done`) until every segment is finished or `count` is reached.
+
+    The grid stage's loop over a chunk before it ran as jobs (`_grid_jobs`, whose trips are
+    this loop's); kept as their reference (tests/test_core.py compares the two bit for bit)
+    and as the grid stage that bench/exact_profile.py times."""
     carry = (st, _no_update(st), jnp.int32(0))
 
     def body(carry):
