@@ -166,8 +166,9 @@ def exact_grid(problems: SegmentProblem, *, degree: int, objective: str, tie_bre
     """The first part of `exact_coeffs` (its primal, undifferentiated): the scaled LP and every
     segment's state after the grid stage (`_exchange.grid_stage`), for `exact_rounds`.
 
-    `_segment` compiles the two parts as programmes of their own, side by side; their values
-    are those of `exact_coeffs` bit for bit (bench/bitwise.py)."""
+    `_segment` compiles the three parts (this, `exact_rounds`, `exact_coefficients`) as
+    programmes of their own, side by side; their values are those of `exact_coeffs` bit for
+    bit (bench/bitwise.py)."""
     prob, bp, scale = scaled_problem(problems, degree, objective, tie_break, margin, jerks)
     lay = ex.layout(degree, settings.grid, jerks is not None)
     offsets, st = ex.grid_stage(lay, prob, settings)
@@ -175,13 +176,25 @@ def exact_grid(problems: SegmentProblem, *, degree: int, objective: str, tie_bre
 
 
 @kn.batch_minor
-def exact_rounds(problems: SegmentProblem, grid: tuple, *, degree: int,
-                 settings: ex.ExchangeSettings, jerks=None) -> jax.Array:  # fmt: skip
+def exact_rounds(grid: tuple, *, degree: int, settings: ex.ExchangeSettings,
+                 jerk_ends: bool = False) -> jax.Array:  # fmt: skip
     """The second part of `exact_coeffs`: the exchange rounds and the finish from `exact_grid`'s
-    output, and the coefficients."""
-    prob, bp, scale, offsets, st = grid
-    lay = ex.layout(degree, settings.grid, jerks is not None)
-    x = ex.exchange(lay, prob, offsets, st, settings).x
+    output; the solve's x (k, B), for `exact_coefficients`."""
+    prob, _, _, offsets, st = grid
+    lay = ex.layout(degree, settings.grid, jerk_ends)
+    return ex.exchange(lay, prob, offsets, st, settings).x
+
+
+@kn.batch_minor
+def exact_coefficients(problems: SegmentProblem, grid: tuple, x: jax.Array, *, degree: int,
+                       jerks=None) -> jax.Array:  # fmt: skip
+    """The last part of `exact_coeffs`: the coefficients from `exact_rounds`' x.
+
+    A part of its own: its float32 fix of the boundary conditions (`meet_boundary_conditions`,
+    compensated arithmetic) was 1,080 of the rounds programme's 11,978 HLO instructions (a
+    tile of 8), and the rounds' compilation decides a first call; apart, it compiles beside
+    them (README, "Throughput, compilation and memory")."""
+    _, bp, scale, _, _ = grid
     return _coefficients(problems, bp, scale, x, degree, jerks)
 
 

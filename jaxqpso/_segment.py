@@ -36,7 +36,14 @@ import numpy as np
 from jaxqpso import _bernstein as bz
 from jaxqpso import _certificate
 from jaxqpso import _kernels as kn
-from jaxqpso._exact import MARGIN, PEAK_OBJECTIVES, exact_coeffs, exact_grid, exact_rounds
+from jaxqpso._exact import (
+    MARGIN,
+    PEAK_OBJECTIVES,
+    exact_coefficients,
+    exact_coeffs,
+    exact_grid,
+    exact_rounds,
+)
 from jaxqpso._exchange import ExchangeSettings
 from jaxqpso._problem import SegmentProblem, float_dtype
 from jaxqpso._swarm_common import deb_better
@@ -363,10 +370,18 @@ def _tile_exact_grid(problems, jerk_data, *, degree, objective, tie_break, margi
 
 
 @kn.backend_forms()
-def _tile_exact_rounds(problems, jerk_data, grid, *, degree, exact, jerk_ends=False):
-    """The rest of `_tile_exact` from `_tile_exact_grid`'s output (`_exact.exact_rounds`)."""
+def _tile_exact_rounds(grid, *, degree, exact, jerk_ends=False):
+    """`_tile_exact`'s exchange rounds from `_tile_exact_grid`'s output (`_exact.exact_rounds`):
+    the solve's x."""
+    return exact_rounds(grid, degree=degree, settings=exact, jerk_ends=jerk_ends)
+
+
+@kn.backend_forms()
+def _tile_exact_coefficients(problems, jerk_data, grid, x, *, degree, jerk_ends=False):
+    """The rest of `_tile_exact`: the plans' coefficients from the rounds' x
+    (`_exact.exact_coefficients`)."""
     safe, jerks = _exact_rows(problems, jerk_data, jerk_ends)
-    return exact_rounds(safe, grid, degree=degree, settings=exact, jerks=jerks)
+    return exact_coefficients(safe, grid, x, degree=degree, jerks=jerks)
 
 
 @kn.backend_forms()
@@ -410,6 +425,7 @@ _PREPARE_STATIC = ("degree", "objective", "solver", "num_particles", "num_iters"
                    "subdivisions", "method", "tie_break", "options", "jerk_ends")  # fmt: skip
 _EXACT_STATIC = ("degree", "objective", "tie_break", "margin", "exact", "jerk_ends")
 _ROUNDS_STATIC = ("degree", "exact", "jerk_ends")
+_COEFFICIENTS_STATIC = ("degree", "jerk_ends")
 _CHOOSE_STATIC = ("objective",)
 
 
@@ -585,17 +601,20 @@ def set_quick_compile_tile(max_tile: int) -> int:
 _TILE_STATIC = ("tile", *_STATIC)
 _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 
-# A tile programme on concrete arrays is four compiled programmes, one per stage (`_Stage`):
-# the exact solve's grid stage and its exchange rounds (`_exact.exact_grid`, `exact_rounds`),
-# the screen and the swarm (`_tile_prepare`), and the choice (`_tile_choose`). At their first
+# A tile programme on concrete arrays is five compiled programmes, one per stage (`_Stage`):
+# the exact solve's grid stage, its exchange rounds and its coefficients (`_exact.exact_grid`,
+# `exact_rounds`, `exact_coefficients`), the screen and the swarm (`_tile_prepare`), and the
+# choice (`_tile_choose`). At their first
 # call each is lowered (traced) in turn and compiled in a thread of its own from then on
 # (`_StagedTile.compile`): XLA compiles a programme mostly on one core, so the others compile
 # while the largest, the rounds, does. At run time the exact and the swarm's stages of a tile
 # are dispatched without waiting for each other (README). Every value that crosses a stage
 # boundary is an array the one programme computed as well, so the plans are the same bits
 # (bench/bitwise.py; the measurements are in README, "Throughput, compilation and memory").
-_STAGES = (_tile_prepare, _tile_exact_grid, _tile_exact_rounds, _tile_choose)
-_STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _ROUNDS_STATIC, _CHOOSE_STATIC)
+_STAGES = (_tile_prepare, _tile_exact_grid, _tile_exact_rounds, _tile_choose,
+           _tile_exact_coefficients)  # fmt: skip
+_STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _ROUNDS_STATIC, _CHOOSE_STATIC,
+                 _COEFFICIENTS_STATIC)  # fmt: skip
 
 
 @functools.cache
@@ -630,10 +649,11 @@ class _StagedTile(NamedTuple):
         return self.wired(lambda i, *a: self.stages[i](*a), args)
 
     def wired(self, call, args):
-        """`_through_stages` with stage i run as `call(i, *its arguments)` (0: prepare, 1 and
-        2: the exact solve's grid stage and its rounds, 3: choose)."""
+        """`_through_stages` with stage i run as `call(i, *its arguments)` (0: prepare, 1, 2
+        and 4: the exact solve's grid stage, its rounds and its coefficients, 3: choose)."""
         def exact(problems, data):
-            return call(2, problems, data, call(1, problems, data))
+            grid = call(1, problems, data)
+            return call(4, problems, data, grid, call(2, grid))
 
         return _through_stages(functools.partial(call, 0), exact, functools.partial(call, 3),
                                args, self.solver, self.jerk_ends)  # fmt: skip

@@ -249,7 +249,9 @@ def test_the_exact_mode_and_the_default_pipeline_share_the_exact_stages():
         both = plan_segments(prob, key=jax.random.key(0), solver="swarm+exact", **kw)
     finally:
         monitoring.unregister_event_duration_listener(listen)
-    assert "jit(_tile_exact_rounds)" in first and "jit(_tile_exact_grid)" in first, first
+    exact_stages = ("jit(_tile_exact_grid)", "jit(_tile_exact_rounds)",
+                    "jit(_tile_exact_coefficients)")  # fmt: skip
+    assert all(name in first for name in exact_stages), first
     later = [name for name in compiled if "_tile_" in name]
     assert sorted(later) == ["jit(_tile_choose)", "jit(_tile_prepare)"], later
     # Deb's rules never prefer a plan of larger certified violation.
