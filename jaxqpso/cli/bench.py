@@ -37,6 +37,8 @@ BENCHES = {
     "example2": ("paper Example 2: the Table 1 segment against exact and peer trajectories",
                  "5 min", ("scipy", "ruckig", "matplotlib")),
     "example3": ("paper Example 3 on a 6-UPS Stewart platform", "5 min", ("matplotlib",)),
+    "grid_jobs": ("the exact solve's grid stage as jobs against the chunks' loops, one process",
+                  "1 min", ()),
     "min_duration": ("shortest durations and synchronisation against ruckig", "8 min",
                      ("scipy", "ruckig")),
     "numpy_iqpso": ("a NumPy IQPSO peer, one segment at a time", "2 min", ()),
