@@ -339,10 +339,10 @@ def _tile_prepare(problems, key, index_offset, objective_data, *, degree, object
 def _tile_exact(problems, jerk_data, *, degree, objective, tie_break, margin, exact,
                 jerk_ends=False) -> jax.Array:  # fmt: skip
     """The exact solve of a (B,) tile in one trace (`_candidates`); on concrete arrays it runs
-    as two stages, `_tile_exact_grid` and `_tile_exact_rounds`, which need nothing of the
-    swarm's (`_through_stages`). Each screens the rows itself (a few elementwise operations,
-    the same values as `_tile_prepare`'s). With `jerk_ends`, `jerk_data` is {"j0": (B,), "j1":
-    (B,)}."""
+    as three stages, `_tile_exact_grid`, `_tile_exact_rounds` and `_tile_exact_coefficients`,
+    which need nothing of the swarm's (`_through_stages`). Those that take the problems screen
+    the rows themselves (a few elementwise operations, the same values as `_tile_prepare`'s).
+    With `jerk_ends`, `jerk_data` is {"j0": (B,), "j1": (B,)}."""
     safe, jerks = _exact_rows(problems, jerk_data, jerk_ends)
     return exact_coeffs(safe, degree=degree, objective=objective, tie_break=tie_break,
                         margin=margin, settings=exact, jerks=jerks)  # fmt: skip
