@@ -77,9 +77,7 @@ def profile(width: int, trips: int, plain: bool = False) -> dict:
         prob, _, _ = _exact.scaled_problem(p, 10, "peak_acceleration", 1e-3, _exact.MARGIN)
         offsets = ex.grid_offsets(lay, prob)
         st = ex._initial_state(lay, prob, settings.penalty)
-        st = ex._pivot_loop(st, lambda s: ex._grid_row(lay, prob, offsets, s.x),
-                            settings.max_pivots, tol, True)  # fmt: skip
-        return prob, offsets, st
+        return prob, offsets, ex._grid_jobs(lay, prob, offsets, st, settings.max_pivots, tol)
 
     def part(name, prob, offsets, s):
         cost = ex.cost_vector(prob, lay.d, settings.penalty)

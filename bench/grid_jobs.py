@@ -41,7 +41,7 @@ def _chunk_loops(lay, prob, offsets, st, count, tol):
         idx = j * width + jnp.arange(width)
         sub_prob, sub_offsets, sub_st = ex._columns((prob, offsets, st), idx)
         sub_st = ex._pivot_loop(
-            sub_st, lambda s: ex._grid_row(lay, sub_prob, sub_offsets, s.x), count, tol, True
+            sub_st, lambda s: ex._grid_row(lay, sub_prob, sub_offsets, s.x), count, tol
         )
         return jax.tree_util.tree_map(lambda a, b: a.at[..., idx].set(b), st, sub_st)
 

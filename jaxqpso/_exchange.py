@@ -504,13 +504,13 @@ def _apply(st: _State, upd: _Update) -> _State:
     return st._replace(binv=binv, x=kn.mv(binv, st.hb))
 
 
-def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) -> _State:
-    """Pivots with entering rows from `price(state) -> _Row`: `count` of them, or (with
-    `until_done`) until every segment is finished or `count` is reached.
+def _pivot_loop(st: _State, price, count, tol: float) -> _State:
+    """Pivots with entering rows from `price(state) -> _Row` until every segment is finished
+    or `count` trips are reached.
 
     The grid stage's loop over a chunk before it ran as jobs (`_grid_jobs`, whose trips are
-    this loop's); kept as their reference (tests/test_core.py compares the two bit for bit)
-    and as the grid stage that bench/exact_profile.py times."""
+    this loop's); kept as their reference (tests/test_core.py compares the two bit for bit,
+    bench/grid_jobs.py times the two)."""
     carry = (st, _no_update(st), jnp.int32(0))
 
     def body(carry):
@@ -525,15 +525,11 @@ def _pivot_loop(st: _State, price, count, tol: float, until_done: bool = False) 
         st, upd = _plan(st, price(st), tol)
         return st, upd, it + 1
 
-    if until_done:
+    def cond(carry):
+        st, _, it = carry
+        return jnp.any(~st.done) & (it < count)
 
-        def cond(carry):
-            st, _, it = carry
-            return jnp.any(~st.done) & (it < count)
-
-        st, upd, _ = jax.lax.while_loop(cond, body, carry)
-    else:
-        st, upd, _ = jax.lax.fori_loop(0, count, lambda i, c: body(c), carry)
+    st, upd, _ = jax.lax.while_loop(cond, body, carry)
     return _apply(st, upd)
 
 
@@ -1233,7 +1229,7 @@ def _grid_trips(st: _State, price, trips, count: int, per: int, tol: float) -> t
 
 
 def _grid_jobs(lay: Layout, prob: Problem, offsets, st: _State, count: int, tol: float):
-    """`_pivot_loop(..., until_done=True)` on the grid rows of every segment, as jobs of
+    """`_pivot_loop` on the grid rows of every segment, as jobs of
     `_GRID_TRIPS` trips on `width` segments (`_chunking`) gathered from those not yet finished.
 
     A chunk's loop runs until its slowest segment is done, and a finished segment's state no

@@ -611,10 +611,10 @@ _plan_flat_traced = jax.jit(_plan_flat_impl, static_argnames=_TILE_STATIC)
 # are dispatched without waiting for each other (README). Every value that crosses a stage
 # boundary is an array the one programme computed as well, so the plans are the same bits
 # (bench/bitwise.py; the measurements are in README, "Throughput, compilation and memory").
-_STAGES = (_tile_prepare, _tile_exact_grid, _tile_exact_rounds, _tile_choose,
-           _tile_exact_coefficients)  # fmt: skip
-_STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _ROUNDS_STATIC, _CHOOSE_STATIC,
-                 _COEFFICIENTS_STATIC)  # fmt: skip
+_STAGES = (_tile_prepare, _tile_exact_grid, _tile_exact_rounds, _tile_exact_coefficients,
+           _tile_choose)  # fmt: skip
+_STAGE_STATIC = (_PREPARE_STATIC, _EXACT_STATIC, _ROUNDS_STATIC, _COEFFICIENTS_STATIC,
+                 _CHOOSE_STATIC)  # fmt: skip
 
 
 @functools.cache
@@ -649,13 +649,13 @@ class _StagedTile(NamedTuple):
         return self.wired(lambda i, *a: self.stages[i](*a), args)
 
     def wired(self, call, args):
-        """`_through_stages` with stage i run as `call(i, *its arguments)` (0: prepare, 1, 2
-        and 4: the exact solve's grid stage, its rounds and its coefficients, 3: choose)."""
+        """`_through_stages` with stage i run as `call(i, *its arguments)` (0: prepare, 1-3:
+        the exact solve's grid stage, its rounds and its coefficients, 4: choose)."""
         def exact(problems, data):
             grid = call(1, problems, data)
-            return call(4, problems, data, grid, call(2, grid))
+            return call(3, problems, data, grid, call(2, grid))
 
-        return _through_stages(functools.partial(call, 0), exact, functools.partial(call, 3),
+        return _through_stages(functools.partial(call, 0), exact, functools.partial(call, 4),
                                args, self.solver, self.jerk_ends)  # fmt: skip
 
     def compile(self, args) -> None:

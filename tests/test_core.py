@@ -213,8 +213,7 @@ def _after_the_grid_stage(p, lay, settings):
     offsets = ex.grid_offsets(lay, prob)
     st = ex._initial_state(lay, prob, settings.penalty)
     tol = ex._tolerance(p.duration.dtype)
-    st = ex._pivot_loop(st, lambda s: ex._grid_row(lay, prob, offsets, s.x), 128, tol, True)
-    return prob, offsets, st
+    return prob, offsets, ex._grid_jobs(lay, prob, offsets, st, settings.max_pivots, tol)
 
 
 @pytest.mark.parametrize("count", [128, 20])
@@ -249,7 +248,7 @@ def test_grid_jobs_leave_each_segment_as_its_chunks_loop_did(count):
                 cols = jnp.arange(c * width, (c + 1) * width)
                 sub_prob, sub_offsets, sub_st = ex._columns((prob, offsets, st), cols)
                 price = lambda s, q=sub_prob, o=sub_offsets: ex._grid_row(lay, q, o, s.x)  # noqa: E731
-                loops.append(ex._pivot_loop(sub_st, price, count, tol, True))
+                loops.append(ex._pivot_loop(sub_st, price, count, tol))
             loop = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=-1), *loops)
             return jobs, loop
 
