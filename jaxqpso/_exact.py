@@ -192,8 +192,8 @@ def exact_coefficients(problems: SegmentProblem, grid: tuple, x: jax.Array, *, d
 
     A part of its own: its float32 fix of the boundary conditions (`meet_boundary_conditions`,
     compensated arithmetic) was 1,080 of the rounds programme's 11,978 HLO instructions (a
-    tile of 8), and the rounds' compilation decides a first call; apart, it compiles beside
-    them (README, "Throughput, compilation and memory")."""
+    tile of 8, a check run), and the rounds' compilation decides a first call; apart, it
+    compiles beside them (README, "Throughput, compilation and memory")."""
     _, bp, scale, _, _ = grid
     return _coefficients(problems, bp, scale, x, degree, jerks)
 

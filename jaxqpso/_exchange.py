@@ -586,9 +586,9 @@ def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: fl
 
     r0 = jnp.zeros((2,) + st.done.shape, st.x.dtype)
     # The first trip prices in full: any value of the right shape starts the carry. Written
-    # out, not `jax.eval_shape(price)`, which traced the whole pricing once more (0.2 s of a
-    # first call's tracing, on its critical path); the loop refuses a carry whose shapes differ
-    # from what `price` returns.
+    # out, not `jax.eval_shape(price)`, which traced the whole pricing once more (about 0.2 s
+    # of a first call's tracing in a check run, on its critical path); the loop refuses a
+    # carry whose shapes differ from what `price` returns.
     priced = _no_priced(st) if repriced else None
     st, _, r, _ = jax.lax.fori_loop(0, count + 1, body, (st, _no_update(st), r0, priced))
     return st, jnp.maximum(-r, 0.0)
@@ -1022,8 +1022,8 @@ class _Prepared(NamedTuple):
 
 def _no_prepared(best: _State) -> _Prepared:
     """Zeros shaped as `_finish_prepare`'s output for `best` (the rounds' loop starts its carry
-    with them; written out, not `jax.eval_shape`, which traced the finish once more: 0.3 s of a
-    first call's tracing)."""
+    with them; written out, not `jax.eval_shape`, which traced the finish once more: about
+    0.3 s of a first call's tracing in a check run)."""
     st = jax.tree_util.tree_map(jnp.zeros_like, best)
     ints = jnp.zeros_like(best.fam)
     pts = _Points(ints, ints, st.tau, st.tau, st.tau)
