@@ -21,6 +21,9 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    on the other segments of its job. Over the whole tile the stage ran until the tile's
    slowest segment was done, and over fixed chunks until each chunk's slowest was (the
    exact mode planned 6 % more segments/s in chunks than over the tile; the jobs: README).
+   A second grid stage on `fine_grid` = 128 points per family continues from the first's
+   refined state. Its plan is close enough to the optimum that the Newton finish (2.)
+   resolves most segments without a continuous-time pivot (`ExchangeSettings.fine_grid`).
    `solve` is `grid_stage` and then `exchange` (2. and 3.), which the tile programme on
    concrete arrays compiles as programmes of their own (`_segment`).
 2. **Continuous exchange.** Up to `exchange_pivots` further pivots, in rounds of 8, whose
@@ -55,10 +58,11 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    stalled with the plan's acceleration 1-2 % above the optimum (15 % in one, uncertified),
    which the fresh inverse resolves.
 3. **Chunks.** The rounds run on chunks of `width` = B / 8 segments (at least 8): first the
-   first `first_pivots` pivots of every chunk, each followed by the Newton finish; a segment
+   first `first_pivots` pivots of every chunk (by default none: the Newton finish follows the
+   grid stages), each followed by the Newton finish; a segment
    whose plan then meets every row (to 10 x the tolerance) with nonnegative multipliers, or
    within 100 x the tolerance of the exchange's objective (that of a relaxation), is optimal
-   and stops (`_finish`). The others (about 9 % in float32, 13 % in float64, random problems) are
+   and stops (`_finish`). The others (about 9 % in float32, 15 % in float64, random problems) are
    gathered, `width` at a time, for the later rounds and a second finish. A round runs while
    some segment of its chunk found a violated candidate, so without the chunks a tile's
    rounds ran until its slowest segment was done: 48 pivots for nearly every tile. The first
@@ -97,17 +101,26 @@ class ExchangeSettings(NamedTuple):
       grid: Chebyshev points per family in the grid stage. 32: 40 and 48 (with
         first_pivots=8) ran no faster than 32, and 40 left a float64 plan 1.6e-4 above the
         optimum (tests/test_core.py::test_gradients_match_central_differences, check runs).
-      fine_grid: if > 0, a second grid stage on this many points before the exchange.
+      fine_grid: if > 0, a second grid stage on this many Chebyshev points per family, from
+        the first's refined state (`grid_stage`). 128 with `first_pivots=0`: the Newton finish
+        straight after the two grid stages resolves about 91 % of float32 segments (79 % after
+        the 32-point stage alone, 92 % after the 16 exchange pivots that were the default),
+        and the exact solve of a tile of 512 took 0.78x the time (check runs on
+        `reference.random_problems(3, 512)`); 96 left one float32 plan of the seed-7 tuning
+        set 2.3 % above the optimum (README, "Throughput, compilation and memory").
       max_pivots: cap on each grid stage's pivots.
       exchange_pivots: cap on the pivots of the continuous exchange, in rounds of 8; a chunk's
         rounds stop after the first in which every segment of the chunk is done.
       first_pivots: pivots of the first rounds, after which the segments that are optimal stop
         and the others continue in chunks (module docstring; first_pivots >= exchange_pivots:
-        no later rounds). 16, not 8: with 8 (and the grid stage in the chunks) the exact
-        mode was ~1.2x faster, with the same quality table, but in float64 in tiles of 8 it
-        left problems uncertified that the dense LP solves with a 0.5 % margin and 16
-        certifies (2 of the first 60 of the 133 verdicts that differ on bench/verify.py's
-        100,000 mixed problems; README, "Throughput, compilation and memory").
+        no later rounds; 0: the first finish follows the grid stages). 0 with the fine grid
+        stage (`fine_grid`). Without it, 8 instead of 16 was ~1.2x faster with the same
+        quality table, but in float64 in tiles of 8 it left problems uncertified that the
+        dense LP solves with a 0.5 % margin and 16 certifies (2 of the first 60 of the 133
+        verdicts that differ on bench/verify.py's 100,000 mixed problems). Against 16 without
+        the fine stage, 0 with it certifies 1 such problem fewer and 5 more of the 139 that
+        differ there, and in float32 in tiles of 512 12 fewer and 12 more of 463 (README,
+        "Throughput, compilation and memory").
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
       repriced_pivots: pivots after each location of the candidate maxima whose entering row
         is the most violated of those candidates re-priced at the new x (module docstring; 0:
@@ -133,10 +146,10 @@ class ExchangeSettings(NamedTuple):
     """
 
     grid: int = 32
-    fine_grid: int = 0
+    fine_grid: int = 128
     max_pivots: int = 128
     exchange_pivots: int = 48
-    first_pivots: int = 16
+    first_pivots: int = 0
     newton_steps: int = 3
     polish_steps: int = 3
     penalty: float = 1e4
@@ -279,7 +292,7 @@ class Solution(NamedTuple):
       basis_fam, basis_tau, basis_sgn: (k, B) the final basis rows.
       points: the active points of the local reduction at x (`_merge`), from which
         `_exact` differentiates the solution.
-      early: (B,) bool, optimal after the first exchange rounds (`first_pivots`); the others
+      early: (B,) bool, optimal after the first finish (after `first_pivots`); the others
         ran the later rounds too.
     """
 
@@ -1150,8 +1163,9 @@ def _rounds(lay, prob, offsets, carry, settings, upto, tol: float, live=None):
         return st0._replace(done=jnp.zeros_like(st0.done) if live is None else ~live)
 
     def rounds_left(st, r):
-        # Another round while some segment found a violated candidate in the last.
-        return (r == 0) | (jnp.any(~st.done) & (r < upto))
+        # Another round while some segment found a violated candidate in the last, up to
+        # round `upto` (0 for the first rounds at first_pivots=0: the finish's trip alone).
+        return (r < upto) & ((r == 0) | jnp.any(~st.done))
 
     def finish_trip(best, _):
         return _finish_prepare(lay, prob, best, settings)
@@ -1297,7 +1311,7 @@ def exchange(lay: Layout, prob: Problem, offsets, st: _State,
     the grid stage (`grid_stage`)."""
     tol = _tolerance(prob.coef.dtype)
     rounds = max(1, -(-settings.exchange_pivots // 8))
-    first = min(rounds, max(1, -(-settings.first_pivots // 8)))
+    first = min(rounds, max(0, -(-settings.first_pivots // 8)))
     batch = st.done.shape[0]
     width, jobs = _chunking(batch)
     lane = jnp.arange(width, dtype=jnp.int32)

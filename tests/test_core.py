@@ -173,18 +173,20 @@ def test_exact_solver_matches_the_dense_lp(x64, lp_set, newton_steps):
     np.testing.assert_allclose(np.asarray(plan.peak_acceleration), chk.peak_acceleration, rtol=1e-4)
 
 
-def test_later_exchange_rounds_in_chunks_reach_the_dense_lp(x64, lp_set):
-    """The exact solve's segments not optimal after the first exchange rounds continue in
-    chunks of `width` columns (`_exchange.solve`). With first_pivots=8 on the 40 problems of
+@pytest.mark.parametrize("first_pivots", [8, 0])
+def test_later_exchange_rounds_in_chunks_reach_the_dense_lp(x64, lp_set, first_pivots):
+    """The exact solve's segments not optimal after the first finish continue in chunks of
+    `width` columns (`_exchange.solve`). Without the fine grid stage, with 8 first pivots or
+    none (the finish straight after the grid stage, as at the defaults) on the 40 problems of
     `lp_set` (chunks of 8), more than 8 continue, so at least two later chunks run, gathered
     and scattered back: every plan's peak is that of the dense LP (float64, 1,001 points) to
     within the solver's 1e-4 margin and the grid's 1e-6 relaxation, and every LP-feasible plan
-    meets its rows to 1e-9 in continuous time."""
+    meets its rows to 1e-9 in continuous time. (At the defaults 4 of the 40 continue.)"""
     from jaxqpso import _exact
     from jaxqpso import _exchange as ex
 
     ps, sols = lp_set
-    settings = ex.ExchangeSettings(first_pivots=8)
+    settings = ex.ExchangeSettings(fine_grid=0, first_pivots=first_pivots)
 
     @jax.jit
     def solve(p):
