@@ -32,6 +32,8 @@ BENCHES = {
                    "10 min", ("ruckig",)),
     "exact_profile": ("the exact solve's parts timed alone at 8, 64 and 512 segments", "5 min",
                       ()),
+    "exact_settings": ("exact-solver settings against each other, interleaved in one process",
+                       "3 min", ()),
     "example1": ("paper Example 1: PSO, QPSO, IQPSO on Sphere and Rastrigin", "3 min",
                  ("matplotlib",)),
     "example2": ("paper Example 2: the Table 1 segment against exact and peer trajectories",
