@@ -11,10 +11,12 @@ best and the median call as segments/s. Beside it, on `reference.random_problems
 later exchange rounds run on the rest.
 
 The settings compared by default are the defaults and those before the fine grid stage
-(`fine_grid=0, first_pivots=16`; README, "Throughput, compilation and memory").
+(`fine_grid=0, first_pivots=16`; README, "Throughput, compilation and memory"); `--settings`
+and `--against` name others as `ExchangeSettings` fields (integers).
 
-Usage: python bench/exact_settings.py [--batch 10000] [--calls 8]
-Writes bench/results/exact_settings.json and .md.
+Usage: python bench/exact_settings.py [--batch 10000] [--calls 8] [--settings K=V,...]
+       [--against K=V,...] [--out exact_settings]
+Writes bench/results/<out>.json and .md.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import time
 from pathlib import Path
 
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
-VARIANTS = {"defaults": {}, "before the fine grid stage": {"fine_grid": 0, "first_pivots": 16}}
+BEFORE = "fine_grid=0,first_pivots=16"  # the settings before the fine grid stage (6ff15bb)
 MODES = ("exact", "swarm+exact")
 
 
@@ -56,7 +58,12 @@ def _resolved(settings) -> float:
     return float(np.mean(np.asarray(fn(problems))))
 
 
-def run(batch: int, calls: int) -> list[dict]:
+def _kwargs(text: str) -> dict:
+    """ExchangeSettings fields from "k=v,k=v" (integers; "" is the defaults)."""
+    return {k: int(v) for k, v in (kv.split("=") for kv in text.split(",") if kv)}
+
+
+def run(batch: int, calls: int, variants: dict) -> list[dict]:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -65,7 +72,7 @@ def run(batch: int, calls: int) -> list[dict]:
 
     ps = reference.random_problems(1, batch)
     prob = SegmentProblem(*(jnp.asarray(ps[k], jnp.float32) for k in reference.FIELDS))
-    settings = {name: ExchangeSettings(**kw) for name, kw in VARIANTS.items()}
+    settings = {name: ExchangeSettings(**kw) for name, kw in variants.items()}
     key = jax.random.key(0)
 
     def call(mode, s):
@@ -83,7 +90,7 @@ def run(batch: int, calls: int) -> list[dict]:
                 times[name].append(time.perf_counter() - start)
         for name in settings:
             best, median = min(times[name]), float(np.median(times[name]))
-            rows.append({"mode": mode, "settings": name, "kwargs": VARIANTS[name],
+            rows.append({"mode": mode, "settings": name, "kwargs": variants[name],
                          "best_segments_per_s": batch / best,
                          "median_segments_per_s": batch / median})  # fmt: skip
     share = {name: _resolved(s) for name, s in settings.items()}
@@ -96,11 +103,17 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--batch", type=int, default=10_000)
     ap.add_argument("--calls", type=int, default=8)
+    ap.add_argument("--settings", default="")
+    ap.add_argument("--against", default=BEFORE)
+    ap.add_argument("--out", default="exact_settings")
     args = ap.parse_args()
     import jax
     import jaxlib
 
-    rows = run(args.batch, args.calls)
+    first = "defaults" if not args.settings else "settings"
+    second = "before the fine grid stage" if args.against == BEFORE else "against"
+    variants = {first: _kwargs(args.settings), second: _kwargs(args.against)}
+    rows = run(args.batch, args.calls, variants)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).parent).stdout.strip()  # fmt: skip
     command = " ".join(["python bench/exact_settings.py", *sys.argv[1:]])
@@ -109,7 +122,7 @@ def main():
            "jax": jax.__version__, "jaxlib": jaxlib.__version__, "dtype": "float32",
            "batch": args.batch, "calls": args.calls, "rows": rows}  # fmt: skip
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "exact_settings.json").write_text(json.dumps(res, indent=2) + "\n")
+    (RESULTS / f"{args.out}.json").write_text(json.dumps(res, indent=2) + "\n")
     lines = [
         f"`{command}` on {commit[:7]}: {res['device']} ({res['cpu_count']} cores, "
         f"{res['machine']}), jax {res['jax']}, float32, degree 10, batch {args.batch}.",
@@ -127,7 +140,7 @@ def main():
                      f"| {r['median_segments_per_s']:,.0f} | "
                      f"{100 * r['resolved_at_first_finish']:.1f} % |")  # fmt: skip
     by = {(r["mode"], r["settings"]): r for r in rows}
-    names = list(VARIANTS)
+    names = list(variants)
     lines.append("")
     for mode in MODES:
         a, b = by[(mode, names[0])], by[(mode, names[1])]
@@ -135,7 +148,7 @@ def main():
         median = a["median_segments_per_s"] / b["median_segments_per_s"]
         lines.append(f"{mode}: {names[0]} / {names[1]} = {best:.2f}x (best), "
                      f"{median:.2f}x (median).")  # fmt: skip
-    (RESULTS / "exact_settings.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
