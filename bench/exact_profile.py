@@ -1,14 +1,15 @@
 """Where the exact solve's time goes: its parts timed alone, per call and per segment.
 
-The exact solve (`jaxqpso._exchange.solve`) is a grid stage, then exchange rounds of 8 pivots on
-chunks of B / 8 segments (64 in a tile of 512), each round a loop of 9 trips (8 pivots, each
-priced by the candidate maxima in continuous time, and one pricing without a pivot), then a
-finish per chunk (refinement, active points, 3 Newton steps of the local reduction, the
-continuous violations of the exchange's point and Newton's). This bench times each part alone,
-in float32 at degree 10 on `reference.random_problems(3, B)` after the grid stage and refinement,
-for B = 8, 64 and 512 segments side by side:
+The exact solve (`jaxqpso._exchange.solve`) is two grid stages (32 and 128 points per family),
+then on chunks of B / 8 segments (64 in a tile of 512) a finish (refinement, active points, 3
+Newton steps of the local reduction, the continuous violations of the exchange's point and
+Newton's), and for the segments it leaves unresolved exchange rounds of 8 pivots, each round a
+loop of 9 trips (8 pivots, each priced by the candidate maxima in continuous time, and one
+pricing without a pivot), then a second finish. This bench times each part alone, in float32
+at degree 10 on `reference.random_problems(3, B)` after the 32-point grid stage and
+refinement, for B = 8, 64 and 512 segments side by side:
 
-* grid stage: the scaled problem to the end of the grid stage's pivots (one call);
+* grid stage: the scaled problem to the end of the 32-point grid stage's pivots (one call);
 * candidates: the polished candidate maxima of one trip (`_candidates`);
 * exchange trip: one pivot, the most violated candidate entering (`_continuous_row`, `_plan`,
   `_apply`);
