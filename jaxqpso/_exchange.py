@@ -62,7 +62,7 @@ rows. It is solved in two stages, both fixed-shape batched kernels:
    grid stages), each followed by the Newton finish; a segment
    whose plan then meets every row (to 10 x the tolerance) with nonnegative multipliers, or
    within 100 x the tolerance of the exchange's objective (that of a relaxation), is optimal
-   and stops (`_finish`). The others (about 9 % in float32, 15 % in float64, random problems) are
+   and stops (`_finish`). The others (about 9 % in float32, 11 % in float64, random problems) are
    gathered, `width` at a time, for the later rounds and a second finish. A round runs while
    some segment of its chunk found a violated candidate, so without the chunks a tile's
    rounds ran until its slowest segment was done: 48 pivots for nearly every tile. The first
@@ -103,11 +103,12 @@ class ExchangeSettings(NamedTuple):
         optimum (tests/test_core.py::test_gradients_match_central_differences, check runs).
       fine_grid: if > 0, a second grid stage on this many Chebyshev points per family, from
         the first's refined state (`grid_stage`). 128 with `first_pivots=0`: the Newton finish
-        straight after the two grid stages resolves about 91 % of float32 segments (79 % after
-        the 32-point stage alone, 92 % after the 16 exchange pivots that were the default),
-        and the exact solve of a tile of 512 took 0.78x the time (check runs on
-        `reference.random_problems(3, 512)`); 96 left one float32 plan of the seed-7 tuning
-        set 2.3 % above the optimum (README, "Throughput, compilation and memory").
+        straight after the two grid stages resolves 90.8 % of a float32 tile of 512 (91.8 %
+        after the 16 exchange pivots that were the default), and the exact mode planned 1.14x
+        as many segments/s, the default pipeline 1.13x (`python bench/exact_settings.py`;
+        79 % after the 32-point stage alone, a check run); 96 left one float32 plan of the
+        seed-7 tuning set 2.3 % above the optimum (a check run; README, "Throughput,
+        compilation and memory").
       max_pivots: cap on each grid stage's pivots.
       exchange_pivots: cap on the pivots of the continuous exchange, in rounds of 8; a chunk's
         rounds stop after the first in which every segment of the chunk is done.
@@ -119,8 +120,9 @@ class ExchangeSettings(NamedTuple):
         dense LP solves with a 0.5 % margin and 16 certifies (2 of the first 60 of the 133
         verdicts that differ on bench/verify.py's 100,000 mixed problems). Against 16 without
         the fine stage, 0 with it certifies 1 such problem fewer and 5 more of the 139 that
-        differ there, and in float32 in tiles of 512 12 fewer and 12 more of 463 (README,
-        "Throughput, compilation and memory").
+        differ there (`python bench/verdicts.py --x64 --tile 8`), and in float32 in tiles of
+        512 12 fewer and 12 more of 463 (`python bench/verdicts.py`; README, "Throughput,
+        compilation and memory").
       newton_steps: Newton steps of the local reduction that finish the exchange (0: none).
       repriced_pivots: pivots after each location of the candidate maxima whose entering row
         is the most violated of those candidates re-priced at the new x (module docstring; 0:
@@ -1204,6 +1206,20 @@ def _columns(tree, idx):
     return jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=-1), tree)
 
 
+def _lanes(idx: jax.Array, batch: int) -> tuple:
+    """The lanes of a job on batch columns `idx` (width,), where `batch` marks a lane with no
+    column: (valid, the columns to gather, clamped into the batch, and where each lane is put
+    back, `batch` for the lanes `_put_columns` drops)."""
+    valid = idx < batch
+    return valid, jnp.minimum(idx, batch - 1), jnp.where(valid, idx, batch)
+
+
+def _put_columns(tree, put: jax.Array, sub):
+    """`tree` with its batch columns `put` (last axis) set to `sub`'s lanes; a lane whose `put`
+    is past the batch is dropped (`_lanes`)."""
+    return jax.tree_util.tree_map(lambda a, b: a.at[..., put].set(b, mode="drop"), tree, sub)
+
+
 def _chunking(batch: int) -> tuple[int, int]:
     """(width, jobs): the chunks of `width` segments the exchange's first rounds run in."""
     width = min(batch, max(8, batch // 8))
@@ -1263,22 +1279,15 @@ def _grid_jobs(lay: Layout, prob: Problem, offsets, st: _State, count: int, tol:
     def job(c):
         st, trips, pending = c
         (idx,) = jnp.nonzero(pending, size=width, fill_value=batch)
-        valid = idx < batch
-        cols = jnp.minimum(idx, batch - 1)
+        valid, cols, put = _lanes(idx, batch)
         sub_prob, sub_offsets, sub_st, sub_trips = _columns((prob, offsets, st, trips), cols)
         sub_st = sub_st._replace(done=sub_st.done | ~valid)
         sub_st, sub_trips = _grid_trips(
             sub_st, lambda s: _grid_row(lay, sub_prob, sub_offsets, s.x), sub_trips, count,
             _GRID_TRIPS, tol,
         )
-        put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
-
-        def scatter(a, b):
-            return a.at[..., put].set(b, mode="drop")
-
-        st, trips = jax.tree_util.tree_map(scatter, (st, trips), (sub_st, sub_trips))
-        pending = pending.at[put].set(~sub_st.done & (sub_trips < count), mode="drop")
-        return st, trips, pending
+        return _put_columns((st, trips, pending), put,
+                            (sub_st, sub_trips, ~sub_st.done & (sub_trips < count)))  # fmt: skip
 
     st, _, _ = jax.lax.while_loop(lambda c: jnp.any(c[2]), job, (st, trips, ~st.done))
     return st
@@ -1334,23 +1343,16 @@ def exchange(lay: Layout, prob: Problem, offsets, st: _State,
         early = j < jobs
         (later,) = jnp.nonzero(pending, size=width, fill_value=batch)
         idx = jnp.where(early, j * width + lane, later)
-        valid = idx < batch
-        cols = jnp.minimum(idx, batch - 1)
+        valid, cols, put = _lanes(idx, batch)
         sub_prob, sub_offsets, (sub_st, sub_best, sub_v) = _columns((prob, offsets, tree), cols)
         sub_st = sub_st._replace(done=sub_st.done | ~valid)
         sub_best = jax.tree_util.tree_map(lambda a, b: jnp.where(early, a, b), sub_st, sub_best)
         r0 = jnp.where(early, 0, first).astype(jnp.int32)
         sub, res = _rounds(lay, sub_prob, sub_offsets, (sub_st, r0, sub_best, sub_v), settings,
                            jnp.where(early, first, rounds), tol, valid)
-        put = jnp.where(valid, idx, batch)  # invalid lanes are dropped
-
-        def scatter(a, b):
-            return a.at[..., put].set(b, mode="drop")
-
-        tree = jax.tree_util.tree_map(scatter, tree, (sub[0], sub[2], sub[3]))
-        out = jax.tree_util.tree_map(scatter, out, res)
         again = early & ~res[-1] & (first < rounds)
-        pending = pending.at[put].set(again, mode="drop")
+        tree, out, pending = _put_columns((tree, out, pending), put,
+                                          ((sub[0], sub[2], sub[3]), res, again))  # fmt: skip
         late = late | pending
         return j + 1, tree, out, pending, late
 
