@@ -55,6 +55,8 @@ BENCHES = {
                        "3 min", ("ruckig",)),
     "tile_choice": ("the tile default_tile picks against the others, per batch size", "2 min",
                     ("ruckig",)),
+    "verdicts": ("where two exact-solver settings certify differently, against the dense LP",
+                 "6 min per 100k", ("scipy", "ruckig")),
     "verify": ("randomised verification by an independent NumPy checker", "2 min per 100k",
                ("ruckig",)),
 }  # fmt: skip
