@@ -6,7 +6,7 @@ across segments. What remains are reductions over a short leading axis (a sum ov
 coefficients, the argmin over ~100 candidate rows) and products of per-segment matrices; this
 module names them once.
 
-Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.einsum`). Programmes traced for
+Every kernel is plain `jnp` (`jnp.sum`, `jnp.argmin`, `jnp.dot`). Programmes traced for
 the CPU backend (the planner's tiles, `_segment._plan_tile` under `backend_forms`, whether in
 its own tile programmes or in a caller's `jax.jit`) trace two kernels in other forms
 (`cpu_forms`), each beside its plain twin, which other backends' programmes trace;
@@ -19,6 +19,16 @@ tests/test_bernstein.py and tests/test_core.py check that the twins agree bit fo
   producer fused in). In the exact solver's profile (`jax.profiler`, 4,096 segments) those
   reductions took about a quarter of the kernel time;
 * `_bernstein.basis_values`' powers as chains of products (`_bernstein._powers`).
+
+The per-segment products of a matrix and a vector (`mv`, `mtv`) are an elementwise product and
+a sum over the short axis on every backend. As `jnp.einsum` with the segment axes last they
+were dot_generals with minor batch dimensions, which XLA:CPU runs as transposes and a batched
+product of tiny matrices: about 4 us against 0.5 us for 10 x 10 matrices of 64 segments
+(float32, 200 trips of a loop), and the dot_generals and their transposes led the grid
+stage's profile (`jax.profiler`, a tile of 512). A tile of 512's grid stage then took
+12.0 against 15.4 ms, its exact solve 31.3 against 35.7 ms (float32; float64: 20.5 against
+27.1 and 50.8 against 62.6 ms; best of 12 interleaved calls, check runs), with the same
+plans bit for bit (bench/bitwise.py, README).
 
 An earlier version traced CPU forms of the sums too (pairwise trees of slices, products
 unrolled over their inner dimension); with XLA:CPU's fusion emitters the plain sums compile
@@ -125,13 +135,15 @@ def lead_argmin_two_pass(x: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 def mv(a: jax.Array, x: jax.Array) -> jax.Array:
-    """Per-segment matrix times vector: (i, j, ...) @ (j, ...) -> (i, ...)."""
-    return jnp.einsum("ij...,j...->i...", a, x)
+    """Per-segment matrix times vector: (i, j, ...) @ (j, ...) -> (i, ...), as a product and a
+    sum over j (module docstring: not `jnp.einsum`)."""
+    return jnp.sum(a * x[None], axis=1)
 
 
 def mtv(a: jax.Array, x: jax.Array) -> jax.Array:
-    """Per-segment transposed matrix times vector: (i, j, ...)' @ (i, ...) -> (j, ...)."""
-    return jnp.einsum("ij...,i...->j...", a, x)
+    """Per-segment transposed matrix times vector: (i, j, ...)' @ (i, ...) -> (j, ...), as a
+    product and a sum over i (module docstring: not `jnp.einsum`)."""
+    return jnp.sum(a * x[:, None], axis=0)
 
 
 def dot(x: jax.Array, y: jax.Array) -> jax.Array:
