@@ -356,7 +356,7 @@ def _row_at(lay: Layout, prob: Problem, fam, tau, sgn):
     dtype = tau.dtype
     basis = jnp.broadcast_to(bz.basis_values(lay.m, tau), (lay.m + 1,) + fam.shape)  # (m + 1, B)
     poly = fam < 3
-    zparts = [kn.cmv(lay.qc[f].T, basis) for f in range(3)]  # (d, B) each
+    zparts = kn.cmv_many([lay.qc[f].T for f in range(3)], basis)  # (d, B) each
     scale = _select(fam, [prob.scale[0], prob.scale[1], prob.scale[2]])
     factor = jnp.where(poly, sgn * scale, 0.0)
     gz = _select(fam, zparts) * factor
@@ -631,7 +631,8 @@ def _grid_row(lay: Layout, prob: Problem, offsets, x) -> _Row:
 def family_coefs(lay: Layout, prob: Problem, x: jax.Array) -> list[jax.Array]:
     """The three family polynomials at x, each times its row scale: (m + 1, B) each."""
     z = x[: lay.d]
-    return [(prob.coef[f] + kn.cmv(lay.qc[f], z)) * prob.scale[f] for f in range(3)]
+    parts = kn.cmv_many([lay.qc[f] for f in range(3)], z)
+    return [(prob.coef[f] + parts[f]) * prob.scale[f] for f in range(3)]
 
 
 def candidate_polys(lay: Layout, coefs: list[jax.Array], fam: jax.Array) -> tuple:
@@ -641,7 +642,7 @@ def candidate_polys(lay: Layout, coefs: list[jax.Array], fam: jax.Array) -> tupl
     The derivative coefficients are computed once per family and then selected: a polish step
     evaluates them for every candidate, and there are ~4 times more candidates than families.
     """
-    orders = [coefs, [kn.cmv(lay.dq1, c) for c in coefs], [kn.cmv(lay.dq2, c) for c in coefs]]
+    orders = [coefs, kn.cmv_each(lay.dq1, coefs), kn.cmv_each(lay.dq2, coefs)]
     return tuple(_select(fam[None], [c[:, None] for c in per]) for per in orders)
 
 
@@ -692,7 +693,7 @@ def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, coef, x) -> jax.Arr
     plan infeasible in float64).
     """
     dtype = x.dtype
-    d1, d2 = kn.cmv(lay.bg1, coef), kn.cmv(lay.bg2, coef)
+    d1, d2 = kn.cmv_many([lay.bg1, lay.bg2], coef)
     v = vals * prob.scale[f]
     side = jnp.where(v >= 0, 1.0, -1.0).astype(dtype)
     bends = side * d2 < 0
@@ -922,8 +923,8 @@ def _poly_derivative_rows(lay: Layout, prob: Problem, fam, tau, sgn, order: int)
     poly = fam < 3
     scale = _select(fam, [prob.scale[0], prob.scale[1], prob.scale[2]])
     factor = jnp.where(poly, sgn * scale, 0.0)
-    zparts = [kn.cmv((dm @ lay.qc[f]).T, basis) for f in range(3)]
-    offs = [kn.dot(basis, kn.cmv(dm, prob.coef[f])[:, None]) for f in range(3)]
+    zparts = kn.cmv_many([(dm @ lay.qc[f]).T for f in range(3)], basis)
+    offs = [kn.dot(basis, c[:, None]) for c in kn.cmv_each(dm, [prob.coef[f] for f in range(3)])]
     return _select(fam, zparts) * factor, _select(fam, offs) * factor
 
 

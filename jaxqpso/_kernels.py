@@ -43,6 +43,7 @@ import contextvars
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 # Whether kernels trace their XLA:CPU forms (`cpu_forms`), read at trace time.
 _CPU_FORMS = contextvars.ContextVar("jaxqpso_cpu_forms", default=False)
@@ -157,6 +158,24 @@ def cmv(m, x: jax.Array) -> jax.Array:
     flat = x.reshape(x.shape[0], -1)
     out = jnp.dot(m, flat, precision=jax.lax.Precision.HIGHEST)
     return out.reshape((m.shape[0],) + x.shape[1:])
+
+
+def cmv_many(ms: list, x: jax.Array) -> list[jax.Array]:
+    """[cmv(m, x) for m in ms] as one product of the matrices stacked by rows: one XLA:CPU dot,
+    whose call costs more than the work of these small products (the exact solve of a tile of
+    512 took 36.4 against 39.5 ms, float32, interleaved check runs). The same bits as one
+    product each in the CPU tile programmes (their options, the solver's shapes:
+    tests/test_core.py); elsewhere the same to rounding."""
+    sizes = [m.shape[0] for m in ms]
+    out = cmv(np.concatenate([np.asarray(m) for m in ms], axis=0), x)
+    return list(jnp.split(out, np.cumsum(sizes)[:-1], axis=0))
+
+
+def cmv_each(m, xs: list) -> list[jax.Array]:
+    """[cmv(m, x) for x in xs] as one product of m with the xs side by side (one dot; the same
+    bits as `cmv_many`'s, where its docstring says)."""
+    out = cmv(m, jnp.stack(xs, axis=1))  # (i, len(xs), ...)
+    return [out[:, i] for i in range(len(xs))]
 
 
 def solve_small(a: jax.Array, b: jax.Array) -> jax.Array:

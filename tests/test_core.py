@@ -89,6 +89,35 @@ def test_batch_minor_kernels_match_numpy(x64):
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_stacked_constant_products_are_the_products_bit_for_bit(x64, dtype):
+    """`cmv_many` (matrices stacked by rows) and `cmv_each` (inputs side by side) give the bits
+    of one `cmv` per product when compiled with the CPU tile programmes' options, at the exact
+    solver's shapes (degree 10: 7 free coefficients, 12 Bernstein coefficients; 64 and 512
+    segments, and a slot axis of 10); with XLA's default options they agree to rounding."""
+    from jaxqpso._segment import _cpu_options
+
+    rng = np.random.default_rng(11)
+    mats = [rng.normal(size=(7, 12)) for _ in range(3)]
+    square = rng.normal(size=(11, 12))
+    rtol = 1e-12 if dtype == "float64" else 1e-5
+    for shape in ((12, 64), (12, 512), (12, 10, 64)):
+        x = jnp.asarray(rng.normal(size=shape), dtype)
+        xs = [jnp.asarray(rng.normal(size=shape), dtype) for _ in range(3)]
+        for options in (None, _cpu_options("exact", 512), _cpu_options("exact", 8)):
+            many = jax.jit(lambda a: kn.cmv_many(mats, a), compiler_options=options)(x)
+            each = jax.jit(lambda b: kn.cmv_each(square, b), compiler_options=options)(xs)
+            one = jax.jit(lambda a: [kn.cmv(m, a) for m in mats], compiler_options=options)(x)
+            ones = jax.jit(lambda b: [kn.cmv(square, c) for c in b], compiler_options=options)(xs)
+            for got, want in zip([*many, *each], [*one, *ones], strict=True):
+                assert got.shape == want.shape
+                if options is None:
+                    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=rtol,
+                                               atol=rtol)  # fmt: skip
+                else:
+                    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_two_pass_argmin_is_the_argmin_bit_for_bit(x64, dtype):
     """`lead_argmin`'s XLA:CPU form (inside `kn.cpu_forms`, the CPU tile programmes) against its
     plain twin, `jnp.min` and `jnp.argmin`: the same value and index, compiled with each set of
