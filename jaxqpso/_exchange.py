@@ -353,13 +353,30 @@ def _select(fam: jax.Array, per_family: list[jax.Array]) -> jax.Array:
 
 def _row_at(lay: Layout, prob: Problem, fam, tau, sgn):
     """Row (k, B) and right-hand side (B,) of a row of any kind at (fam, tau, sgn), each (B,)."""
-    dtype = tau.dtype
     basis = jnp.broadcast_to(bz.basis_values(lay.m, tau), (lay.m + 1,) + fam.shape)  # (m + 1, B)
-    poly = fam < 3
     zparts = kn.cmv_many([lay.qc[f].T for f in range(3)], basis)  # (d, B) each
+    return _row_of(prob, fam, sgn, basis, _select(fam, zparts))
+
+
+def grid_tables(lay: Layout, dtype) -> tuple:
+    """The grid's Bernstein basis (m + 1, g) and the z-part of every grid row before its scale
+    and sign, (d, 3 g) family-major, computed at run time as `_row_at` computes them for one
+    row, so that a grid row gathered from them has `_row_at`'s bits (`_grid_row`)."""
+    # A traced grid (not a constant, which `basis_values` evaluates in NumPy and XLA may fold).
+    tau = jax.lax.optimization_barrier(jnp.asarray(lay.tau, dtype))
+    basis = bz.basis_values(lay.m, tau)
+    zparts = kn.cmv_many([lay.qc[f].T for f in range(3)], basis)
+    return basis, jnp.concatenate(zparts, axis=1)
+
+
+def _row_of(prob: Problem, fam, sgn, basis, gz):
+    """`_row_at`'s row from the basis at its time (m + 1, ..., B) and the z-part of its family
+    (d, ..., B)."""
+    dtype = basis.dtype
+    poly = fam < 3
     scale = _select(fam, [prob.scale[0], prob.scale[1], prob.scale[2]])
     factor = jnp.where(poly, sgn * scale, 0.0)
-    gz = _select(fam, zparts) * factor
+    gz = gz * factor
     lead = (1,) * (fam.ndim - 1)  # rows may carry extra leading axes (slots): (..., B)
     coef = [c.reshape(c.shape[:1] + lead + c.shape[1:]) for c in prob.coef]
     off = kn.dot(basis, _select(fam, coef))
@@ -609,10 +626,13 @@ def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: fl
     return st, jnp.maximum(-r, 0.0)
 
 
-def _grid_row(lay: Layout, prob: Problem, offsets, x) -> _Row:
-    """The most violated grid row (or scalar row) at x."""
+def _grid_row(lay: Layout, prob: Problem, offsets, x, tables=None) -> _Row:
+    """The most violated grid row (or scalar row) at x. Its row is gathered from `tables`
+    (`grid_tables`, computed here if None): the bits of `_row_at` at its grid point without a
+    product per pivot (an XLA:CPU dot costs 7-9 us to call on 64 segments, README)."""
     dtype = x.dtype
     g = lay.tau.shape[0]
+    basis_g, zparts_g = grid_tables(lay, dtype) if tables is None else tables
     vals, res = _grid_values(lay, prob, offsets, x)
     allres = jnp.concatenate([res, _scalar_residuals(x, prob, lay.d)], axis=0)
     r, q = kn.lead_argmin(allres)
@@ -621,7 +641,10 @@ def _grid_row(lay: Layout, prob: Problem, offsets, x) -> _Row:
     val = jnp.take_along_axis(vals, qc[None], axis=0)[0]
     sgn = jnp.where(val >= 0, 1.0, -1.0).astype(dtype)
     tau = jnp.asarray(np.tile(lay.tau, 3), dtype)[qc]
-    g_row, h = _row_at(lay, prob, fam, tau, sgn)
+    # A scalar row takes the last grid point's jerk row times a zero factor, as `_row_at` does
+    # at its clipped time.
+    basis = jnp.take(basis_g, qc % g, axis=1)
+    g_row, h = _row_of(prob, fam, sgn, basis, jnp.take(zparts_g, qc, axis=1))
     return _Row(r, g_row, h, fam, tau, sgn)
 
 
@@ -1273,9 +1296,10 @@ def _grid_jobs(lay: Layout, prob: Problem, offsets, st: _State, count: int, tol:
     batch = st.done.shape[0]
     width, jobs = _chunking(batch)
     trips = jnp.zeros((batch,), jnp.int32)
+    tables = grid_tables(lay, st.x.dtype)
     if jobs == 1:
-        return _grid_trips(st, lambda s: _grid_row(lay, prob, offsets, s.x), trips, count, count,
-                           tol)[0]  # fmt: skip
+        return _grid_trips(st, lambda s: _grid_row(lay, prob, offsets, s.x, tables), trips, count,
+                           count, tol)[0]  # fmt: skip
 
     def job(c):
         st, trips, pending = c
@@ -1284,7 +1308,7 @@ def _grid_jobs(lay: Layout, prob: Problem, offsets, st: _State, count: int, tol:
         sub_prob, sub_offsets, sub_st, sub_trips = _columns((prob, offsets, st, trips), cols)
         sub_st = sub_st._replace(done=sub_st.done | ~valid)
         sub_st, sub_trips = _grid_trips(
-            sub_st, lambda s: _grid_row(lay, sub_prob, sub_offsets, s.x), sub_trips, count,
+            sub_st, lambda s: _grid_row(lay, sub_prob, sub_offsets, s.x, tables), sub_trips, count,
             _GRID_TRIPS, tol,
         )
         return _put_columns((st, trips, pending), put,

@@ -100,15 +100,19 @@ def test_stacked_constant_products_are_the_products_bit_for_bit(x64, dtype):
     mats = [rng.normal(size=(7, 12)) for _ in range(3)]
     square = rng.normal(size=(11, 12))
     rtol = 1e-12 if dtype == "float64" else 1e-5
+    def stacked_products(a, b):
+        return [*kn.cmv_many(mats, a), *kn.cmv_each(square, b)]
+
+    def products(a, b):  # in a programme of their own, where no stacked product can join them
+        return [*(kn.cmv(m, a) for m in mats), *(kn.cmv(square, c) for c in b)]
+
     for shape in ((12, 64), (12, 512), (12, 10, 64)):
         x = jnp.asarray(rng.normal(size=shape), dtype)
         xs = [jnp.asarray(rng.normal(size=shape), dtype) for _ in range(3)]
         for options in (None, _cpu_options("exact", 512), _cpu_options("exact", 8)):
-            many = jax.jit(lambda a: kn.cmv_many(mats, a), compiler_options=options)(x)
-            each = jax.jit(lambda b: kn.cmv_each(square, b), compiler_options=options)(xs)
-            one = jax.jit(lambda a: [kn.cmv(m, a) for m in mats], compiler_options=options)(x)
-            ones = jax.jit(lambda b: [kn.cmv(square, c) for c in b], compiler_options=options)(xs)
-            for got, want in zip([*many, *each], [*one, *ones], strict=True):
+            stacked = jax.jit(stacked_products, compiler_options=options)(x, xs)
+            alone = jax.jit(products, compiler_options=options)(x, xs)
+            for got, want in zip(stacked, alone, strict=True):
                 assert got.shape == want.shape
                 if options is None:
                     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=rtol,
