@@ -44,6 +44,8 @@ BENCHES = {
     "min_duration": ("shortest durations and synchronisation against ruckig", "8 min",
                      ("scipy", "ruckig")),
     "numpy_iqpso": ("a NumPy IQPSO peer, one segment at a time", "2 min", ()),
+    "products_ab": ("the kernels' products against their earlier forms, one process",
+                    "3 min", ()),
     "quick_compile": ("the small tiles' quick compile: first calls, later calls and plans",
                       "4 min", ()),
     "reference_gaps": ("what the Bernstein model costs per degree (LP optima)", "20 min",
