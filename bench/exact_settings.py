@@ -22,13 +22,11 @@ Writes bench/results/<out>.json and .md.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import subprocess
-import sys
 import time
 from pathlib import Path
+
+from _results import record
 
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 BEFORE = "fine_grid=0,first_pivots=16"  # the settings before the fine grid stage (6ff15bb)
@@ -107,25 +105,14 @@ def main():
     ap.add_argument("--against", default=BEFORE)
     ap.add_argument("--out", default="exact_settings")
     args = ap.parse_args()
-    import jax
-    import jaxlib
-
     first = "defaults" if not args.settings else "settings"
     second = "before the fine grid stage" if args.against == BEFORE else "against"
     variants = {first: _kwargs(args.settings), second: _kwargs(args.against)}
     rows = run(args.batch, args.calls, variants)
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip()  # fmt: skip
-    command = " ".join(["python bench/exact_settings.py", *sys.argv[1:]])
-    res = {"command": command, "commit": commit, "device": str(jax.devices()[0]),
-           "cpu_count": os.cpu_count(), "machine": platform.processor() or platform.machine(),
-           "jax": jax.__version__, "jaxlib": jaxlib.__version__, "dtype": "float32",
-           "batch": args.batch, "calls": args.calls, "rows": rows}  # fmt: skip
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.out}.json").write_text(json.dumps(res, indent=2) + "\n")
+    _, head = record("exact_settings.py", RESULTS, args.out, batch=args.batch,
+                       calls=args.calls, rows=rows)
     lines = [
-        f"`{command}` on {commit[:7]}: {res['device']} ({res['cpu_count']} cores, "
-        f"{res['machine']}), jax {res['jax']}, float32, degree 10, batch {args.batch}.",
+        head,
         "",
         f"Segments/s, the best and the median of {args.calls} calls per setting, the settings "
         "called in turn in one process; resolved: the share of a tile of 512 "

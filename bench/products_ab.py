@@ -22,13 +22,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
-import platform
-import subprocess
-import sys
 import time
 from pathlib import Path
+
+from _results import record
 
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 MODES = ("exact", "swarm+exact")
@@ -122,23 +120,11 @@ def main():
     ap.add_argument("--calls", type=int, default=15)
     ap.add_argument("--out", default="products_ab")
     args = ap.parse_args()
-    import jax
-    import jaxlib
-
     rows, same = run(args.batch, args.calls)
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip()  # fmt: skip
-    command = " ".join(["python bench/products_ab.py", *sys.argv[1:]])
-    res = {"command": command, "commit": commit, "device": str(jax.devices()[0]),
-           "cpu_count": os.cpu_count(), "machine": platform.processor() or platform.machine(),
-           "jax": jax.__version__, "jaxlib": jaxlib.__version__, "dtype": "float32",
-           "batch": args.batch, "calls": args.calls, "rows": rows,
-           "same_bits": same}  # fmt: skip
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.out}.json").write_text(json.dumps(res, indent=2) + "\n")
+    _, head = record("products_ab.py", RESULTS, args.out, batch=args.batch,
+                       calls=args.calls, rows=rows, same_bits=same)
     lines = [
-        f"`{command}` on {commit[:7]}: {res['device']} ({res['cpu_count']} cores, "
-        f"{res['machine']}), jax {res['jax']}, float32, degree 10, batch {args.batch}.",
+        head,
         "",
         f"Segments/s, the best and the median of {args.calls} calls per copy, the two copies "
         "called in turn in one process.",
