@@ -1,9 +1,12 @@
 """The kernels' products as they are against their earlier forms, interleaved in one process.
 
-bdffaa3, c0d1bb9 and e41fd62 changed how the exact solver computes its small products, not
-what it computes: the per-segment matrix-vector products were `jnp.einsum` (dot_generals with
-minor batch dimensions), the three families' constant products one dot each, and each grid
-pivot's entering row a product of its own (README, "Throughput, compilation and memory").
+bdffaa3, c0d1bb9, e41fd62 and the change after it changed how the exact solver computes its
+small products, not what it computes: the per-segment matrix-vector products were `jnp.einsum`
+(dot_generals with minor batch dimensions), the three families' constant products one dot
+each, and each grid pivot's entering row a product of its own (README, "Throughput,
+compilation and memory"). The earlier forms here are those, but for the grid estimate's
+slopes and curvatures, which stay one product per family (two before c0d1bb9, one for all
+three families now).
 Separate processes differ by about +-25 % on this machine, so the change is measured here in
 one process: the earlier forms are written out below and traced, in place of the current
 kernels, for a second copy of the exact solve's stages. That copy is compiled apart because

@@ -702,7 +702,7 @@ def polish(lay: Layout, polys: tuple, tau, sgn, steps: int):
     return jax.lax.fori_loop(0, steps, step, tau)
 
 
-def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, coef, x) -> jax.Array:
+def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, slopes, x) -> jax.Array:
     """(g, B) residuals of family f's largest |value| near each grid point, by a quadratic model.
 
     At grid point i, with value v, slope v' and curvature v'' of the (row-scaled) polynomial,
@@ -714,9 +714,12 @@ def _grid_estimate(lay: Layout, prob: Problem, f: int, vals, coef, x) -> jax.Arr
     violated: pricing only that one per family missed such maxima (seed 7, problem 5 of
     bench/core_quality.py, tests/test_core.py: |v| 2.9 % over vmax between two grid points, the
     plan infeasible in float64).
+
+    `slopes`: the polynomial's first and second tau-derivatives on the grid, (g, B) each
+    (`_candidates` computes the three families' in one product).
     """
     dtype = x.dtype
-    d1, d2 = kn.cmv_many([lay.bg1, lay.bg2], coef)
+    d1, d2 = slopes
     v = vals * prob.scale[f]
     side = jnp.where(v >= 0, 1.0, -1.0).astype(dtype)
     bends = side * d2 < 0
@@ -745,6 +748,8 @@ def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
     g = lay.tau.shape[0]
     vals, res = _grid_values(lay, prob, offsets, x)
     coefs = family_coefs(lay, prob, x)
+    # The three families' slopes and curvatures on the grid in one product (`_grid_estimate`).
+    g1g2 = kn.cmv_each(np.concatenate([lay.bg1, lay.bg2]), coefs)
     gfam, gtau, gsgn = [], [], []
     for f in range(3):
         rows = slice(f * g, (f + 1) * g)
@@ -752,7 +757,7 @@ def _candidates(lay: Layout, prob: Problem, offsets, st: _State, steps: int):
         # whose neighbourhood holds the most violated maximum by a quadratic model
         # (`_grid_estimate`), among all grid points and among those away from the family's
         # basis rows of the same sign.
-        est = _grid_estimate(lay, prob, f, vals[rows], coefs[f], x)
+        est = _grid_estimate(lay, prob, f, vals[rows], (g1g2[f][:g], g1g2[f][g:]), x)
         side = jnp.where(vals[rows] >= 0, 1.0, -1.0)
         near = (
             (st.fam == f)[None] & (st.sgn[None] == side[:, None])
