@@ -36,12 +36,13 @@ def _chunk_loops(lay, prob, offsets, st, count, tol):
     from jaxqpso import _exchange as ex
 
     width, chunks = ex._chunking(st.done.shape[0])
+    tables = ex.grid_tables(lay, st.x.dtype)
 
     def chunk(j, st):
         idx = j * width + jnp.arange(width)
         sub_prob, sub_offsets, sub_st = ex._columns((prob, offsets, st), idx)
         sub_st = ex._pivot_loop(
-            sub_st, lambda s: ex._grid_row(lay, sub_prob, sub_offsets, s.x), count, tol
+            sub_st, lambda s: ex._grid_row(lay, sub_prob, sub_offsets, s.x, tables), count, tol
         )
         return jax.tree_util.tree_map(lambda a, b: a.at[..., idx].set(b), st, sub_st)
 

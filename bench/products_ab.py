@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import os
-import time
 from pathlib import Path
 
-from _results import record
+from _results import interleaved, record
 
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 MODES = ("exact", "swarm+exact")
@@ -39,7 +39,6 @@ MODES = ("exact", "swarm+exact")
 def earlier_forms():
     """Trace the exact solver with its products in their forms before bdffaa3 (in this block)."""
     import jax.numpy as jnp
-    import numpy as np
 
     from jaxqpso import _exchange as ex
     from jaxqpso import _kernels as kn
@@ -58,16 +57,7 @@ def earlier_forms():
 
     def grid_row(lay, prob, offsets, x, tables=None):
         # The entering grid row by `_row_at`'s product, as before e41fd62.
-        dtype = x.dtype
-        g = lay.tau.shape[0]
-        vals, res = ex._grid_values(lay, prob, offsets, x)
-        allres = jnp.concatenate([res, ex._scalar_residuals(x, prob, lay.d)], axis=0)
-        r, q = kn.lead_argmin(allres)
-        fam = jnp.where(q < 3 * g, q // g, ex.AMAX + (q - 3 * g)).astype(jnp.int32)
-        qc = jnp.clip(q, 0, 3 * g - 1)
-        val = jnp.take_along_axis(vals, qc[None], axis=0)[0]
-        sgn = jnp.where(val >= 0, 1.0, -1.0).astype(dtype)
-        tau = jnp.asarray(np.tile(lay.tau, 3), dtype)[qc]
+        r, fam, _, sgn, tau = ex._grid_pick(lay, prob, offsets, x)
         g_row, h = ex._row_at(lay, prob, fam, tau, sgn)
         return ex._Row(r, g_row, h, fam, tau, sgn)
 
@@ -104,14 +94,8 @@ def run(batch: int, calls: int) -> tuple[list[dict], dict]:
             for a, b in zip(jax.tree_util.tree_leaves(plans["now"]),
                             jax.tree_util.tree_leaves(plans["earlier forms"]), strict=True)
         )  # fmt: skip
-        times = {name: [] for name in copies}
-        for _ in range(calls):
-            for name in copies:
-                start = time.perf_counter()
-                call(mode, name)
-                times[name].append(time.perf_counter() - start)
-        for name in copies:
-            best, median = min(times[name]), float(np.median(times[name]))
+        fns = {name: functools.partial(call, mode, name) for name in copies}
+        for name, (best, median) in interleaved(calls, fns).items():
             rows.append({"mode": mode, "kernels": name, "best_segments_per_s": batch / best,
                          "median_segments_per_s": batch / median})  # fmt: skip
     return rows, same

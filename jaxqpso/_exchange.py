@@ -354,8 +354,13 @@ def _select(fam: jax.Array, per_family: list[jax.Array]) -> jax.Array:
 def _row_at(lay: Layout, prob: Problem, fam, tau, sgn):
     """Row (k, B) and right-hand side (B,) of a row of any kind at (fam, tau, sgn), each (B,)."""
     basis = jnp.broadcast_to(bz.basis_values(lay.m, tau), (lay.m + 1,) + fam.shape)  # (m + 1, B)
-    zparts = kn.cmv_many([lay.qc[f].T for f in range(3)], basis)  # (d, B) each
-    return _row_of(prob, fam, sgn, basis, _select(fam, zparts))
+    return _row_of(prob, fam, sgn, basis, _select(fam, _zparts(lay, basis)))
+
+
+def _zparts(lay: Layout, basis: jax.Array) -> list[jax.Array]:
+    """The z-parts (d, ...) of the three families' rows, before scale and sign, at the times
+    whose Bernstein basis is `basis` (m + 1, ...): one product (`_kernels.cmv_many`)."""
+    return kn.cmv_many([lay.qc[f].T for f in range(3)], basis)
 
 
 def grid_tables(lay: Layout, dtype) -> tuple:
@@ -365,8 +370,7 @@ def grid_tables(lay: Layout, dtype) -> tuple:
     # A traced grid (not a constant, which `basis_values` evaluates in NumPy and XLA may fold).
     tau = jax.lax.optimization_barrier(jnp.asarray(lay.tau, dtype))
     basis = bz.basis_values(lay.m, tau)
-    zparts = kn.cmv_many([lay.qc[f].T for f in range(3)], basis)
-    return basis, jnp.concatenate(zparts, axis=1)
+    return basis, jnp.concatenate(_zparts(lay, basis), axis=1)
 
 
 def _row_of(prob: Problem, fam, sgn, basis, gz):
@@ -626,13 +630,11 @@ def _priced_pivots(lay: Layout, prob: Problem, st: _State, price, count, tol: fl
     return st, jnp.maximum(-r, 0.0)
 
 
-def _grid_row(lay: Layout, prob: Problem, offsets, x, tables=None) -> _Row:
-    """The most violated grid row (or scalar row) at x. Its row is gathered from `tables`
-    (`grid_tables`, computed here if None): the bits of `_row_at` at its grid point without a
-    product per pivot (an XLA:CPU dot costs 7-9 us to call on 64 segments, README)."""
+def _grid_pick(lay: Layout, prob: Problem, offsets, x) -> tuple:
+    """The most violated grid row (or scalar row) at x: its residual, kind, index among the grid
+    rows (a scalar row's clipped to the last), sign and time, each (B,)."""
     dtype = x.dtype
     g = lay.tau.shape[0]
-    basis_g, zparts_g = grid_tables(lay, dtype) if tables is None else tables
     vals, res = _grid_values(lay, prob, offsets, x)
     allres = jnp.concatenate([res, _scalar_residuals(x, prob, lay.d)], axis=0)
     r, q = kn.lead_argmin(allres)
@@ -641,9 +643,18 @@ def _grid_row(lay: Layout, prob: Problem, offsets, x, tables=None) -> _Row:
     val = jnp.take_along_axis(vals, qc[None], axis=0)[0]
     sgn = jnp.where(val >= 0, 1.0, -1.0).astype(dtype)
     tau = jnp.asarray(np.tile(lay.tau, 3), dtype)[qc]
+    return r, fam, qc, sgn, tau
+
+
+def _grid_row(lay: Layout, prob: Problem, offsets, x, tables) -> _Row:
+    """The most violated grid row (or scalar row) at x (`_grid_pick`), gathered from `tables`
+    (`grid_tables`): the bits of `_row_at` at its grid point without a product per pivot (an
+    XLA:CPU dot cost 7-9 us to call on 64 segments in a profiler check run, README)."""
+    basis_g, zparts_g = tables
+    r, fam, qc, sgn, tau = _grid_pick(lay, prob, offsets, x)
     # A scalar row takes the last grid point's jerk row times a zero factor, as `_row_at` does
     # at its clipped time.
-    basis = jnp.take(basis_g, qc % g, axis=1)
+    basis = jnp.take(basis_g, qc % lay.tau.shape[0], axis=1)
     g_row, h = _row_of(prob, fam, sgn, basis, jnp.take(zparts_g, qc, axis=1))
     return _Row(r, g_row, h, fam, tau, sgn)
 

@@ -278,11 +278,12 @@ def test_grid_jobs_leave_each_segment_as_its_chunks_loop_did(count):
             offsets = ex.grid_offsets(lay, prob)
             st = ex._initial_state(lay, prob, settings.penalty)
             jobs = ex._grid_jobs(lay, prob, offsets, st, count, tol)
+            tables = ex.grid_tables(lay, jnp.float32)
             loops = []
             for c in range(chunks):
                 cols = jnp.arange(c * width, (c + 1) * width)
                 sub_prob, sub_offsets, sub_st = ex._columns((prob, offsets, st), cols)
-                price = lambda s, q=sub_prob, o=sub_offsets: ex._grid_row(lay, q, o, s.x)  # noqa: E731
+                price = lambda s, q=sub_prob, o=sub_offsets: ex._grid_row(lay, q, o, s.x, tables)  # noqa: E731
                 loops.append(ex._pivot_loop(sub_st, price, count, tol))
             loop = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a, axis=-1), *loops)
             return jobs, loop
