@@ -1,5 +1,5 @@
-"""What the in-process benches (exact_settings, products_ab) write beside their rows: the
-command, the commit and the machine, and the first line of their table (not a bench itself:
+"""What the in-process benches (exact_settings, products_ab) share: their interleaved calls,
+and the command, commit and machine they write beside their rows (not a bench itself:
 `jaxqpso bench` lists the files without a leading underscore)."""
 
 from __future__ import annotations
@@ -9,7 +9,23 @@ import os
 import platform
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+
+def interleaved(calls: int, fns: dict) -> dict:
+    """{name: (best, median) seconds} of `calls` calls of each of `fns` (name: a function of no
+    arguments that blocks until its result is ready), called in turn, after one warm-up call
+    each that the caller has made."""
+    import numpy as np
+
+    times = {name: [] for name in fns}
+    for _ in range(calls):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: (min(t), float(np.median(t))) for name, t in times.items()}
 
 
 def record(script: str, results: Path, out: str, **fields) -> tuple[dict, str]:

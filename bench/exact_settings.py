@@ -22,11 +22,11 @@ Writes bench/results/<out>.json and .md.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
-import time
 from pathlib import Path
 
-from _results import record
+from _results import interleaved, record
 
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 BEFORE = "fine_grid=0,first_pivots=16"  # the settings before the fine grid stage (6ff15bb)
@@ -64,7 +64,6 @@ def _kwargs(text: str) -> dict:
 def run(batch: int, calls: int, variants: dict) -> list[dict]:
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from jaxqpso import ExchangeSettings, SegmentProblem, plan_segments, reference
 
@@ -80,14 +79,8 @@ def run(batch: int, calls: int, variants: dict) -> list[dict]:
     for mode in MODES:
         for s in settings.values():
             call(mode, s)  # compile
-        times = {name: [] for name in settings}
-        for _ in range(calls):
-            for name, s in settings.items():
-                start = time.perf_counter()
-                call(mode, s)
-                times[name].append(time.perf_counter() - start)
-        for name in settings:
-            best, median = min(times[name]), float(np.median(times[name]))
+        fns = {name: functools.partial(call, mode, s) for name, s in settings.items()}
+        for name, (best, median) in interleaved(calls, fns).items():
             rows.append({"mode": mode, "settings": name, "kwargs": variants[name],
                          "best_segments_per_s": batch / best,
                          "median_segments_per_s": batch / median})  # fmt: skip
