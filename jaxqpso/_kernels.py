@@ -25,10 +25,10 @@ a sum over the short axis on every backend. As `jnp.einsum` with the segment axe
 were dot_generals with minor batch dimensions, which XLA:CPU runs as transposes and a batched
 product of tiny matrices: about 4 us against 0.5 us for 10 x 10 matrices of 64 segments
 (float32, 200 trips of a loop), and the dot_generals and their transposes led the grid
-stage's profile (`jax.profiler`, a tile of 512). A tile of 512's grid stage then took
-12.0 against 15.4 ms, its exact solve 31.3 against 35.7 ms (float32; float64: 20.5 against
-27.1 and 50.8 against 62.6 ms; best of 12 interleaved calls, check runs), with the same
-plans bit for bit (bench/bitwise.py, README).
+stage's profile (`jax.profiler`, a tile of 512; check runs, README). With these products and
+the stacked constant products (`cmv_many`, `cmv_each`) the exact mode planned 1.21x as many
+segments/s as with the earlier forms, the default pipeline 1.19x, the plans the same bits
+(`python bench/products_ab.py`, and bench/bitwise.py against the trees before).
 
 An earlier version traced CPU forms of the sums too (pairwise trees of slices, products
 unrolled over their inner dimension); with XLA:CPU's fusion emitters the plain sums compile
@@ -162,10 +162,10 @@ def cmv(m, x: jax.Array) -> jax.Array:
 
 def cmv_many(ms: list, x: jax.Array) -> list[jax.Array]:
     """[cmv(m, x) for m in ms] as one product of the matrices stacked by rows: one XLA:CPU dot,
-    whose call costs more than the work of these small products (the exact solve of a tile of
-    512 took 36.4 against 39.5 ms, float32, interleaved check runs). The same bits as one
-    product each in the CPU tile programmes (their options, the solver's shapes:
-    tests/test_core.py); elsewhere the same to rounding."""
+    whose call costs more than the work of these small products (the module docstring's
+    `bench/products_ab.py`). The same bits as one product each in the CPU tile programmes
+    (their options, the solver's shapes: tests/test_core.py); elsewhere the same to
+    rounding."""
     sizes = [m.shape[0] for m in ms]
     out = cmv(np.concatenate([np.asarray(m) for m in ms], axis=0), x)
     return list(jnp.split(out, np.cumsum(sizes)[:-1], axis=0))
