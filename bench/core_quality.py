@@ -22,6 +22,10 @@ set generated on one machine differed from problem 63 on from the one generated 
 Planning the cached problems keeps the set, and the comparison, the same on every machine.
 
 Usage: python bench/core_quality.py [--sets 0:300,7:1000,11:1000] [--workers 2]
+       [--modes exact,swarm+exact,swarm] [--exact K=V,...] [--out core_quality]
+`--exact` plans with `ExchangeSettings` fields other than the defaults (integers, as
+`bench/exact_settings.py --settings`), so that a settings change is measured on these sets
+before it becomes the default.
 """
 
 from __future__ import annotations
@@ -105,17 +109,21 @@ def references(seed, count, workers, continuous):
     return data
 
 
-def evaluate(seed, count, mode, dtype_name, ref):
+def evaluate(seed, count, mode, dtype_name, ref, exact: str = ""):
     """Run in a fresh process per dtype (x64 is a process-wide switch)."""
     import jax
     import jax.numpy as jnp
+    from exact_settings import _kwargs
 
-    from jaxqpso import SegmentProblem, plan_segments, reference
+    from jaxqpso import ExchangeSettings, SegmentProblem, plan_segments, reference
 
     dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
     ps = _problems(ref, seed, count)
     prob = SegmentProblem(*(jnp.asarray(ps[k], dtype) for k in reference.FIELDS))
-    plan = jax.block_until_ready(plan_segments(prob, key=jax.random.key(0), solver=mode))
+    settings = ExchangeSettings(**_kwargs(exact))
+    plan = jax.block_until_ready(
+        plan_segments(prob, key=jax.random.key(0), solver=mode, exact=settings)
+    )
     feasible = np.asarray(plan.feasible)
     chk = reference.dense_check(ps, np.asarray(plan.coeffs, np.float64), 20001)
     tol = 1e-9 if dtype_name == "float64" else 1e-6
@@ -159,9 +167,9 @@ def evaluate(seed, count, mode, dtype_name, ref):
 
 
 def _worker(argv):
-    seed, count, mode, dtype_name = argv
+    seed, count, mode, dtype_name, exact = argv
     ref = dict(np.load(CACHE / f"seed{seed}_n{count}_deg{DEGREE}.npz"))
-    return evaluate(int(seed), int(count), mode, dtype_name, ref)
+    return evaluate(int(seed), int(count), mode, dtype_name, ref, exact.strip("-"))
 
 
 def main():
@@ -169,8 +177,9 @@ def main():
     ap.add_argument("--sets", default="0:300,7:1000,11:1000")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--exact", default="", help="ExchangeSettings fields, K=V,... (integers)")
     ap.add_argument("--out", default="core_quality")
-    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
         if args.worker[3] == "float64":
@@ -184,6 +193,7 @@ def main():
     results = {
         "command": "python bench/core_quality.py " + " ".join(sys.argv[1:]),
         "degree": DEGREE,
+        "exact_settings": args.exact or "defaults",
         "jax": jax.__version__,
         "machine": platform.processor() or platform.machine(),
         "sets": {},
@@ -202,6 +212,7 @@ def main():
                     str(count),
                     mode,
                     dtype_name,
+                    args.exact or "-",
                 ]
                 env = dict(os.environ, JAX_PLATFORMS="cpu")
                 line = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
