@@ -41,6 +41,8 @@ BENCHES = {
     "example3": ("paper Example 3 on a 6-UPS Stewart platform", "5 min", ("matplotlib",)),
     "grid_jobs": ("the exact solve's grid stage as jobs against the chunks' loops, one process",
                   "1 min", ()),
+    "late_segments": ("the segments left to the exchange's later rounds, and an active-set "
+                      "step's probe", "2 min", ()),
     "min_duration": ("shortest durations and synchronisation against ruckig", "8 min",
                      ("scipy", "ruckig")),
     "numpy_iqpso": ("a NumPy IQPSO peer, one segment at a time", "2 min", ()),
