@@ -34,12 +34,14 @@ import numpy as np
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 
 # (name, solver, dtype, tile, degree, rows): the default pipeline and each solver alone, in the
-# tile sizes the planner picks (8, 64, 512), both dtypes, and degree 12.
+# tile sizes the planner picks (8, 64, 512; the tiles of 8 compile with the quick tiles'
+# options, `_segment._cpu_options`), both dtypes, and degree 12.
 CASES = [
     ("default-f32-512", "swarm+exact", "float32", 512, 10, None),
     ("exact-f32-512", "exact", "float32", 512, 10, None),
     ("default-f64-512", "swarm+exact", "float64", 512, 10, None),
     ("swarm-f32-64", "swarm", "float32", 64, 10, 256),
+    ("default-f32-8", "swarm+exact", "float32", 8, 10, 128),
     ("exact-f64-8", "exact", "float64", 8, 10, 64),
     ("exact-f64-64", "exact", "float64", 64, 10, 256),
     ("default-f32-deg12-64", "swarm+exact", "float32", 64, 12, 128),

@@ -542,8 +542,17 @@ def _plan_flat_impl(
 # tests/test_core.py the exact solve's under jit, vmap and scan).
 #
 # The tiles of up to `_QUICK_TILE` segments (a single segment, and a batch of up to 32 on two
-# cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`).
+# cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`), and
+# with LLVM's optimisation level 1 (`_QUICK_CPU_OPTIONS`).
 _LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# LLVM at -O1 instead of XLA:CPU's default -O2 for the quick tiles: the same plans bit for bit
+# (1,000 problems in tiles of 8, both dtypes, and the 10-segment first call: check runs) and
+# about as fast calls, with a first call of 10 segments about 0.8 s shorter (3.6 against
+# 4.4 s, three alternating pairs of fresh processes, check runs; `bench/core_speed.py
+# --baseline` and `bench/quick_compile.py`: README). Not for the larger tiles: with the fusion
+# emitters -O1 changes the plans' bits (a tile of 512, check run), and -O0 changes them with
+# the legacy emitters too (979 of 1,000 float32 rows, peaks up to 2.9e-5 apart, 2 verdicts).
+_QUICK_CPU_OPTIONS = {"xla_backend_optimization_level": 1}
 _YNN_OFF = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
@@ -721,10 +730,12 @@ def cpu_compiler_options() -> dict:
 
 def _cpu_options(solver: str, tile: int) -> dict:
     """Compiler options of a tile programme on the CPU backend: YNNPACK's fusions off
-    (`_ynn_off`), and the legacy emitters for the swarm and the quick tiles
-    (`_LEGACY_CPU_OPTIONS`)."""
-    legacy = solver == "swarm" or tile <= _QUICK_TILE
-    return {**_ynn_off(), **(_LEGACY_CPU_OPTIONS if legacy else {})}
+    (`_ynn_off`), the legacy emitters for the swarm and the quick tiles
+    (`_LEGACY_CPU_OPTIONS`), and LLVM's -O1 for the quick tiles (`_QUICK_CPU_OPTIONS`)."""
+    quick = tile <= _QUICK_TILE
+    legacy = solver == "swarm" or quick
+    return {**_ynn_off(), **(_LEGACY_CPU_OPTIONS if legacy else {}),
+            **(_QUICK_CPU_OPTIONS if quick else {})}  # fmt: skip
 
 
 def _trace_context():

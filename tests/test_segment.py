@@ -375,13 +375,16 @@ def test_quick_compile_tile_picks_the_emitters_per_tile():
     from jaxqpso import _segment, set_quick_compile_tile
 
     assert _segment._LEGACY_CPU_OPTIONS == {"xla_cpu_use_fusion_emitters": False}
+    assert _segment._QUICK_CPU_OPTIONS == {"xla_backend_optimization_level": 1}
     ynn = _segment._ynn_off()
     assert ynn in ({}, {"xla_cpu_experimental_ynn_fusion_type": ""})
     legacy = {**ynn, **_segment._LEGACY_CPU_OPTIONS}
+    quick = {**legacy, **_segment._QUICK_CPU_OPTIONS}
     assert [_segment._cpu_options("swarm+exact", t) for t in (1, 8, 64, 512)] == [
-        legacy, legacy, ynn, ynn]  # fmt: skip
-    assert _segment._cpu_options("exact", 8) == legacy
-    assert _segment._cpu_options("swarm", 512) == legacy
+        quick, quick, ynn, ynn]  # fmt: skip
+    assert _segment._cpu_options("exact", 8) == quick
+    assert _segment._cpu_options("swarm", 8) == quick
+    assert _segment._cpu_options("swarm", 512) == legacy  # legacy emitters, LLVM's default level
     previous = set_quick_compile_tile(0)
     try:
         assert previous == 8
@@ -389,7 +392,7 @@ def test_quick_compile_tile_picks_the_emitters_per_tile():
         assert _segment._cpu_options("exact", 8) == ynn
         assert _segment._cpu_options("swarm", 8) == legacy  # the swarm alone: legacy everywhere
         assert set_quick_compile_tile(64) == 0
-        assert _segment._cpu_options("exact", 64) == legacy
+        assert _segment._cpu_options("exact", 64) == quick
     finally:
         set_quick_compile_tile(previous)
     for bad in (-1, 2.5, True, "8"):
