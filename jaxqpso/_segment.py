@@ -589,6 +589,10 @@ def set_quick_compile_tile(max_tile: int) -> int:
     in README ("Throughput, compilation and memory"). A process that plans many small batches
     can set 0 to trade a slower first call for faster calls.
 
+    The quick tiles also compile with LLVM at -O1 (`_QUICK_CPU_OPTIONS`, the same bits): on
+    c01b47f a first call of 10 segments took 3.6 s against 7.0 s without the quick tiles
+    (`python bench/quick_compile.py`).
+
     Plans of one tile size are the same with either emitters to the rounding of another
     programme: on 1,000 problems in tiles of 8 the verdicts were the same and the certified
     peaks agreed to 3.7e-7 (float32) and 1.3e-12 (float64) (quick_compile on 1857b26); the
