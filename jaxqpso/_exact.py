@@ -133,7 +133,9 @@ def _solve_x_jvp(degree, grid, jerk_ends, settings, primals, tangents):
     cost = ex.cost_vector(prob, lay.d, settings.penalty)
 
     def step(p):
-        x1, _ = ex._newton_step(lay, p, x, pts, cost)
+        # The KKT solve as a linear solve whose tangent and transpose are solves, not the
+        # elimination loops differentiated (`kn.solve_small_linear`); x1 is x to rounding.
+        x1, _ = ex._newton_step(lay, p, x, pts, cost, kn.solve_small_linear)
         return x1
 
     _, x_dot = jax.jvp(step, (prob,), (prob_dot,))

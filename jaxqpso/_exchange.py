@@ -967,8 +967,9 @@ def _poly_derivative_rows(lay: Layout, prob: Problem, fam, tau, sgn, order: int)
     return _select(fam, zparts) * factor, _select(fam, offs) * factor
 
 
-def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost):
-    """One Newton step on the optimality system of the local reduction (module docstring)."""
+def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost, solve=kn.solve_small):
+    """One Newton step on the optimality system of the local reduction (module docstring).
+    `solve`: the KKT system's solver (`_exact`'s derivative takes `kn.solve_small_linear`)."""
     dtype = x.dtype
     k = x.shape[0]
     g0, h0 = _row_at(lay, prob, pts.fam, pts.tau, pts.sgn)  # (k vars, k slots, B), (k slots, B)
@@ -1001,7 +1002,7 @@ def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost):
     )
     kkt = jnp.concatenate([top, bottom], axis=0)
     rhs = jnp.concatenate([r1, jnp.where(active, rhs2, -pts.y)], axis=0)
-    sol = kn.solve_small(kkt, rhs)
+    sol = solve(kkt, rhs)
     dx, dy = sol[:k], sol[k:]
     dtau = -(f3 + kn.lead_sum(g1 * dx[:, None])) / safe_k
     dtau = jnp.clip(dtau, -lay.half_width, lay.half_width)

@@ -660,6 +660,41 @@ def test_small_solve_against_numpy(x64):
     assert not np.all(np.isfinite(x[-1]))
 
 
+def test_small_linear_solve_has_the_values_and_derivatives_of_the_solve(x64):
+    """`_kernels.solve_small_linear` (the KKT solve of the exact solve's derivative) gives
+    `solve_small`'s values bit for bit, and its derivatives, which are solves with a and a',
+    agree with those of `solve_small` differentiated through its elimination loops, in forward
+    and reverse mode, to 1e-10 relative (float64, well-conditioned systems that need
+    pivoting)."""
+    rng = np.random.default_rng(5)
+    n, batch = 8, 16
+    a0 = jnp.asarray(rng.standard_normal((n, n, batch)) + 4 * np.eye(n)[:, :, None])
+    a0 = a0.at[0, 0].set(0.0)
+    da = jnp.asarray(rng.standard_normal((n, n, batch)))
+    b0 = jnp.asarray(rng.standard_normal((n, batch)))
+    db = jnp.asarray(rng.standard_normal((n, batch)))
+    w = jnp.asarray(rng.standard_normal((n, batch)))
+    np.testing.assert_array_equal(np.asarray(kn.solve_small_linear(a0, b0)),
+                                  np.asarray(kn.solve_small(a0, b0)))  # fmt: skip
+
+    def along(solve):
+        return lambda t: solve(a0 + t * da, b0 + t * db)
+
+    for solve_fwd in (kn.solve_small, kn.solve_small_linear):
+        assert np.all(np.isfinite(np.asarray(along(solve_fwd)(0.0))))
+    tangent = [np.asarray(jax.jvp(along(f), (0.0,), (1.0,))[1])
+               for f in (kn.solve_small, kn.solve_small_linear)]  # fmt: skip
+    np.testing.assert_allclose(tangent[1], tangent[0], rtol=1e-10, atol=1e-12)
+
+    def loss(solve):
+        return lambda a, b: jnp.sum(w * solve(a, b))
+
+    grads = [jax.jit(jax.grad(loss(f), argnums=(0, 1)))(a0, b0)
+             for f in (kn.solve_small, kn.solve_small_linear)]  # fmt: skip
+    for mine, ref in zip(grads[1], grads[0], strict=True):
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(ref), rtol=1e-10, atol=1e-12)
+
+
 def test_small_inverse_against_numpy(x64):
     """`_kernels.inverse_small` (batch-minor Gauss-Jordan with partial pivoting) against
     NumPy's LAPACK inverse, on matrices whose rows span six orders of magnitude and need

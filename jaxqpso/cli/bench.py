@@ -39,6 +39,8 @@ BENCHES = {
     "example2": ("paper Example 2: the Table 1 segment against exact and peer trajectories",
                  "5 min", ("scipy", "ruckig", "matplotlib")),
     "example3": ("paper Example 3 on a 6-UPS Stewart platform", "5 min", ("matplotlib",)),
+    "gradient_ab": ("the exact solve's gradient with its KKT solve as a linear solve, one process",
+                    "3 min", ()),
     "grid_jobs": ("the exact solve's grid stage as jobs against the chunks' loops, one process",
                   "1 min", ()),
     "late_segments": ("the segments left to the exchange's later rounds, and an active-set "
