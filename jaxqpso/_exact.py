@@ -25,8 +25,9 @@ Derivatives. The solver runs under a `custom_jvp`: its tangent is that of one Ne
 the local reduction's optimality system (`_exchange._newton_step`) taken at the solution with
 the active set held fixed. At the solution the step is zero, and its derivative in the problem
 data is -K^-1 dF/dtheta, the implicit-function derivative of the optimum. Reverse mode
-transposes that linear map, so `jax.grad` (measured: 1.51x the plan) costs about one Newton
-step more than the solve and never differentiates the simplex iterations. Where the active
+transposes that linear map, so `jax.grad` costs about one Newton step more than the solve
+(2.65x the plan inside one jit, bench/gradient_ab.py) and never differentiates the simplex
+iterations. Where the active
 set is not unique (ties between maxima, a limit exactly at its bound) the optimum is not
 differentiable; the derivative returned is that of the active set the solver ended on.
 """

@@ -230,8 +230,8 @@ def solve_small_linear(a: jax.Array, b: jax.Array) -> jax.Array:
     `a'`, where differentiating `solve_small` itself runs through its elimination loops and
     transposes them, storing every trip's system. For a solve that is differentiated (the
     implicit derivative of the exact solve, `_exact`): there the gradient of 1,000 float64
-    plans took 233 against 253 ms (best of 5 interleaved calls, a check run), and the
-    gradients agreed to 1e-12 relative."""
+    plans took 180 against 217 ms, 2.65 against 3.20 times the plan, the gradients 7e-16 of
+    the largest entry apart (`python bench/gradient_ab.py`, best of 7 interleaved calls)."""
 
     def transpose_solve(_, rhs):
         return solve_small(jnp.swapaxes(a, 0, 1), rhs)
