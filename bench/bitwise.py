@@ -45,6 +45,8 @@ CASES = [
     ("exact-f64-8", "exact", "float64", 8, 10, 64),
     ("exact-f64-64", "exact", "float64", 64, 10, 256),
     ("default-f32-deg12-64", "swarm+exact", "float32", 64, 12, 128),
+    ("default-f32-deg12-8", "swarm+exact", "float32", 8, 12, 128),
+    ("default-f64-deg12-8", "swarm+exact", "float64", 8, 12, 64),
     ("grad-exact-f64-8", "exact", "float64", 8, 10, 16),
 ]
 

@@ -545,13 +545,15 @@ def _plan_flat_impl(
 # cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`), and
 # with LLVM's optimisation level 1 (`_QUICK_CPU_OPTIONS`).
 _LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-# LLVM at -O1 instead of XLA:CPU's default -O2 for the quick tiles: the same plans bit for bit
-# (1,000 problems in tiles of 8, both dtypes, and the 10-segment first call: check runs) and
-# about as fast calls, with a first call of 10 segments about 0.8 s shorter (3.6 against
-# 4.4 s, three alternating pairs of fresh processes, check runs; `bench/core_speed.py
-# --baseline` and `bench/quick_compile.py`: README). Not for the larger tiles: with the fusion
-# emitters -O1 changes the plans' bits (a tile of 512, check run), and -O0 changes them with
-# the legacy emitters too (979 of 1,000 float32 rows, peaks up to 2.9e-5 apart, 2 verdicts).
+# LLVM at -O1 instead of XLA:CPU's default -O2 for the quick tiles: at the default degree the
+# same plans bit for bit (`bench/bitwise.py`'s tiles of 8; 1,000 problems in tiles of 8, both
+# dtypes, a check run), at degree 12 the same to the rounding of another programme (float32
+# peaks 3.6e-6 apart, float64 8e-15; `bitwise_quick_o1_deg12`), with about as fast calls and a
+# 10-segment first call about 0.8 s shorter (3.6 against 4.4 s, three alternating pairs of fresh
+# processes, check runs; `bench/core_speed.py --baseline` and `bench/quick_compile.py`:
+# README). Not for the larger tiles: with the fusion emitters -O1 changes the default degree's
+# bits (a tile of 512, check run), and -O0 changes them with the legacy emitters too (979 of
+# 1,000 float32 rows, peaks up to 2.9e-5 apart, 2 verdicts).
 _QUICK_CPU_OPTIONS = {"xla_backend_optimization_level": 1}
 _YNN_OFF = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
