@@ -41,6 +41,8 @@ CASES = [
     ("exact-f32-512", "exact", "float32", 512, 10, None),
     ("default-f64-512", "swarm+exact", "float64", 512, 10, None),
     ("swarm-f32-64", "swarm", "float32", 64, 10, 256),
+    ("swarm-f32-512", "swarm", "float32", 512, 10, None),
+    ("swarm-f64-64", "swarm", "float64", 64, 10, 256),
     ("default-f32-8", "swarm+exact", "float32", 8, 10, 128),
     ("exact-f64-8", "exact", "float64", 8, 10, 64),
     ("exact-f64-64", "exact", "float64", 64, 10, 256),

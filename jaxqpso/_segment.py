@@ -543,7 +543,7 @@ def _plan_flat_impl(
 #
 # The tiles of up to `_QUICK_TILE` segments (a single segment, and a batch of up to 32 on two
 # cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`), and
-# with LLVM's optimisation level 1 (`_QUICK_CPU_OPTIONS`).
+# with LLVM's optimisation level 1 (`_QUICK_CPU_OPTIONS`), as does the swarm alone in every tile.
 _LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 # LLVM at -O1 instead of XLA:CPU's default -O2 for the quick tiles: at the default degree the
 # same plans bit for bit (`bench/bitwise.py`'s tiles of 8; 1,000 problems in tiles of 8, both
@@ -551,9 +551,14 @@ _LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 # peaks 3.6e-6 apart, float64 8e-15; `bitwise_quick_o1_deg12`), with about as fast calls and a
 # 10-segment first call about 0.8 s shorter (3.6 against 4.4 s, three alternating pairs of fresh
 # processes, check runs; `bench/core_speed.py --baseline` and `bench/quick_compile.py`:
-# README). Not for the larger tiles: with the fusion emitters -O1 changes the default degree's
-# bits (a tile of 512, check run), and -O0 changes them with the legacy emitters too (979 of
-# 1,000 float32 rows, peaks up to 2.9e-5 apart, 2 verdicts).
+# README). The swarm alone (legacy emitters in every tile) plans the same bits at -O1
+# (`bitwise_swarm_o1`: tiles of 64 and 512, both dtypes) and ran about 1.5x as fast in one
+# process (10,000 float32 problems: 18,337 against 12,004 segments/s, best of 5 interleaved
+# calls, a check run; `bench/core_speed.py`: README). Not for the fusion emitters' tiles: -O1
+# changes the default degree's bits there (a tile of 512, check run) and made the exact mode
+# and the default pipeline about 1.5x slower (31,103 against 46,784 and 21,463 against 33,238
+# segments/s, the same check); -O0 changes the bits with the legacy emitters too (979 of 1,000
+# float32 rows, peaks up to 2.9e-5 apart, 2 verdicts).
 _QUICK_CPU_OPTIONS = {"xla_backend_optimization_level": 1}
 _YNN_OFF = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
@@ -736,12 +741,11 @@ def cpu_compiler_options() -> dict:
 
 def _cpu_options(solver: str, tile: int) -> dict:
     """Compiler options of a tile programme on the CPU backend: YNNPACK's fusions off
-    (`_ynn_off`), the legacy emitters for the swarm and the quick tiles
-    (`_LEGACY_CPU_OPTIONS`), and LLVM's -O1 for the quick tiles (`_QUICK_CPU_OPTIONS`)."""
-    quick = tile <= _QUICK_TILE
-    legacy = solver == "swarm" or quick
+    (`_ynn_off`), and for the swarm and the quick tiles the legacy emitters
+    (`_LEGACY_CPU_OPTIONS`) with LLVM at -O1 (`_QUICK_CPU_OPTIONS`)."""
+    legacy = solver == "swarm" or tile <= _QUICK_TILE
     return {**_ynn_off(), **(_LEGACY_CPU_OPTIONS if legacy else {}),
-            **(_QUICK_CPU_OPTIONS if quick else {})}  # fmt: skip
+            **(_QUICK_CPU_OPTIONS if legacy else {})}  # fmt: skip
 
 
 def _trace_context():

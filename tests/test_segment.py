@@ -384,13 +384,13 @@ def test_quick_compile_tile_picks_the_emitters_per_tile():
         quick, quick, ynn, ynn]  # fmt: skip
     assert _segment._cpu_options("exact", 8) == quick
     assert _segment._cpu_options("swarm", 8) == quick
-    assert _segment._cpu_options("swarm", 512) == legacy  # legacy emitters, LLVM's default level
+    assert _segment._cpu_options("swarm", 512) == quick  # the swarm alone: legacy and -O1
     previous = set_quick_compile_tile(0)
     try:
         assert previous == 8
         assert _segment._cpu_options("swarm+exact", 1) == ynn
         assert _segment._cpu_options("exact", 8) == ynn
-        assert _segment._cpu_options("swarm", 8) == legacy  # the swarm alone: legacy everywhere
+        assert _segment._cpu_options("swarm", 8) == quick  # the swarm alone: legacy everywhere
         assert set_quick_compile_tile(64) == 0
         assert _segment._cpu_options("exact", 64) == quick
     finally:
