@@ -545,7 +545,7 @@ def _plan_flat_impl(
 # cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`), and
 # with LLVM's optimisation level 1 (`_QUICK_CPU_OPTIONS`), as does the swarm alone in every tile.
 _LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-# LLVM at -O1 instead of XLA:CPU's default -O2 for the quick tiles: at the default degree the
+# LLVM at -O1 instead of XLA:CPU's default -O3 for the quick tiles: at the default degree the
 # same plans bit for bit (`bench/bitwise.py`'s tiles of 8; 1,000 problems in tiles of 8, both
 # dtypes, a check run), at degree 12 the same to the rounding of another programme (float32
 # peaks 3.6e-6 apart, float64 8e-15; `bitwise_quick_o1_deg12`), with about as fast calls and a
