@@ -27,9 +27,9 @@ the active set held fixed. At the solution the step is zero, and its derivative 
 data is -K^-1 dF/dtheta, the implicit-function derivative of the optimum. Reverse mode
 transposes that linear map, so `jax.grad` costs about one Newton step more than the solve
 (2.65x the plan inside one jit, bench/gradient_ab.py) and never differentiates the simplex
-iterations. Where the active
-set is not unique (ties between maxima, a limit exactly at its bound) the optimum is not
-differentiable; the derivative returned is that of the active set the solver ended on.
+iterations. Where the active set is not unique (ties between maxima, a limit exactly at its
+bound) the optimum is not differentiable; the derivative returned is that of the active set
+the solver ended on.
 """
 
 from __future__ import annotations
@@ -136,7 +136,7 @@ def _solve_x_jvp(degree, grid, jerk_ends, settings, primals, tangents):
     def step(p):
         # The KKT solve as a linear solve whose tangent and transpose are solves, not the
         # elimination loops differentiated (`kn.solve_small_linear`); x1 is x to rounding.
-        x1, _ = ex._newton_step(lay, p, x, pts, cost, kn.solve_small_linear)
+        x1, _ = ex._newton_step(lay, p, x, pts, cost, linear=True)
         return x1
 
     _, x_dot = jax.jvp(step, (prob,), (prob_dot,))

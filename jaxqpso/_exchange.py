@@ -967,9 +967,11 @@ def _poly_derivative_rows(lay: Layout, prob: Problem, fam, tau, sgn, order: int)
     return _select(fam, zparts) * factor, _select(fam, offs) * factor
 
 
-def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost, solve=kn.solve_small):
+def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost, linear: bool = False):
     """One Newton step on the optimality system of the local reduction (module docstring).
-    `solve`: the KKT system's solver (`_exact`'s derivative takes `kn.solve_small_linear`)."""
+    `linear`: solve the KKT system with `kn.solve_small_linear`, whose derivatives are solves
+    (`_exact`'s derivative), instead of `kn.solve_small` (looked up when traced, as every
+    kernel, so that a bench can patch either)."""
     dtype = x.dtype
     k = x.shape[0]
     g0, h0 = _row_at(lay, prob, pts.fam, pts.tau, pts.sgn)  # (k vars, k slots, B), (k slots, B)
@@ -1002,7 +1004,7 @@ def _newton_step(lay: Layout, prob: Problem, x, pts: _Points, cost, solve=kn.sol
     )
     kkt = jnp.concatenate([top, bottom], axis=0)
     rhs = jnp.concatenate([r1, jnp.where(active, rhs2, -pts.y)], axis=0)
-    sol = solve(kkt, rhs)
+    sol = (kn.solve_small_linear if linear else kn.solve_small)(kkt, rhs)
     dx, dy = sol[:k], sol[k:]
     dtau = -(f3 + kn.lead_sum(g1 * dx[:, None])) / safe_k
     dtau = jnp.clip(dtau, -lay.half_width, lay.half_width)
@@ -1103,6 +1105,13 @@ def _finish_points(prep: _Prepared) -> list:
     return [(st.x, st.fam, st.tau, st.sgn), (prep.x_n, pts_n.fam, pts_n.tau, pts_n.sgn)]
 
 
+def meets_rows(lay: Layout, x: jax.Array, viol: jax.Array) -> jax.Array:
+    """(B,) whether x, whose continuous violation is `viol`, meets every row to within 10 x the
+    tolerance (relative to s_a where s_a > 1, as the acceleration rows' residuals): `_finish`'s
+    test of an optimal plan."""
+    return viol <= 10 * _tolerance(x.dtype) * jnp.maximum(1.0, jnp.abs(x[lay.d]))
+
+
 def _finish_select(lay, best: _State, best_v, prep: _Prepared, viol, viol_n) -> tuple:
     """`_finish` after its pricing: `viol` and `viol_n` the continuous violations of the
     exchange's refined x and of Newton's, each priced at its own points."""
@@ -1118,7 +1127,7 @@ def _finish_select(lay, best: _State, best_v, prep: _Prepared, viol, viol_n) -> 
     viol = jnp.where(take, viol_n, viol)
     pts = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), prep.pts_n, pts)
     # The fallback to the best round's x, and whether the result is optimal (`_finish`).
-    met = viol <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
+    met = meets_rows(lay, x, viol)
     back = ~met & (best_v < 0.25 * viol)
     x = jnp.where(back, best.x, x)
     viol = jnp.where(back, best_v, viol)

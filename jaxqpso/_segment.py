@@ -542,24 +542,17 @@ def _plan_flat_impl(
 # tests/test_core.py the exact solve's under jit, vmap and scan).
 #
 # The tiles of up to `_QUICK_TILE` segments (a single segment, and a batch of up to 32 on two
-# cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`), and
-# with LLVM's optimisation level 1 (`_QUICK_CPU_OPTIONS`), as does the swarm alone in every tile.
-_LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-# LLVM at -O1 instead of XLA:CPU's default -O3 for the quick tiles: at the default degree the
-# same plans bit for bit (`bench/bitwise.py`'s tiles of 8; 1,000 problems in tiles of 8, both
-# dtypes, a check run), at degree 12 the same to the rounding of another programme (float32
-# peaks 3.6e-6 apart, float64 8e-15; `bitwise_quick_o1_deg12`), with about as fast calls and a
-# 10-segment first call about 0.8 s shorter (3.6 against 4.4 s, three alternating pairs of fresh
-# processes, check runs; `bench/core_speed.py --baseline` and `bench/quick_compile.py`:
-# README). The swarm alone (legacy emitters in every tile) plans the same bits at -O1
-# (`bitwise_swarm_o1`: tiles of 64 and 512, both dtypes) and ran about 1.5x as fast in one
-# process (10,000 float32 problems: 18,337 against 12,004 segments/s, best of 5 interleaved
-# calls, a check run; `bench/core_speed.py`: README). Not for the fusion emitters' tiles: -O1
-# changes the default degree's bits there (a tile of 512, check run) and made the exact mode
-# and the default pipeline about 1.5x slower (31,103 against 46,784 and 21,463 against 33,238
-# segments/s, the same check); -O0 changes the bits with the legacy emitters too (979 of 1,000
-# float32 rows, peaks up to 2.9e-5 apart, 2 verdicts).
-_QUICK_CPU_OPTIONS = {"xla_backend_optimization_level": 1}
+# cores) compile with the legacy emitters in every solver mode (`set_quick_compile_tile`), as
+# does the swarm alone in every tile; both with LLVM at -O1 instead of XLA:CPU's default -O3.
+# -O1 there plans the same bits at the default degree (`bench/bitwise.py`: `bitwise_quick_o1`,
+# `bitwise_swarm_o1`) and the same to another programme's rounding at degree 12
+# (`bitwise_quick_o1_deg12`: float32 peaks 3.6e-6 apart, float64 8e-15); it shortens the
+# quick tiles' first call (`bench/results/core_speed_c01b47f.md`: 6.5 and 7.2 s against 8.2
+# and 9.0 s) and runs the swarm alone faster (`bench/results/core_speed.md`: 18,283 against
+# 11,811 segments/s). The fusion emitters' tiles keep the default: there -O1 changes the bits
+# and runs slower (`bench/cpu_options.py`), and so does -O0 with the legacy emitters (979 of
+# 1,000 float32 rows in tiles of 8, peaks up to 2.9e-5 apart, 2 verdicts, a check run).
+_LEGACY_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
 _YNN_OFF = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
@@ -596,9 +589,9 @@ def set_quick_compile_tile(max_tile: int) -> int:
     in README ("Throughput, compilation and memory"). A process that plans many small batches
     can set 0 to trade a slower first call for faster calls.
 
-    The quick tiles also compile with LLVM at -O1 (`_QUICK_CPU_OPTIONS`, the same bits): on
-    c01b47f a first call of 10 segments took 3.6 s against 7.0 s without the quick tiles
-    (`python bench/quick_compile.py`).
+    The quick tiles also compile with LLVM at -O1 (`_LEGACY_CPU_OPTIONS`; the same bits at the
+    default degree): on c01b47f a first call of 10 segments took 3.6 s against 7.0 s without
+    the quick tiles (`python bench/quick_compile.py`).
 
     Plans of one tile size are the same with either emitters to the rounding of another
     programme: on 1,000 problems in tiles of 8 the verdicts were the same and the certified
@@ -741,11 +734,10 @@ def cpu_compiler_options() -> dict:
 
 def _cpu_options(solver: str, tile: int) -> dict:
     """Compiler options of a tile programme on the CPU backend: YNNPACK's fusions off
-    (`_ynn_off`), and for the swarm and the quick tiles the legacy emitters
-    (`_LEGACY_CPU_OPTIONS`) with LLVM at -O1 (`_QUICK_CPU_OPTIONS`)."""
+    (`_ynn_off`), and for the swarm and the quick tiles the legacy emitters with LLVM at -O1
+    (`_LEGACY_CPU_OPTIONS`)."""
     legacy = solver == "swarm" or tile <= _QUICK_TILE
-    return {**_ynn_off(), **(_LEGACY_CPU_OPTIONS if legacy else {}),
-            **(_QUICK_CPU_OPTIONS if legacy else {})}  # fmt: skip
+    return {**_ynn_off(), **(_LEGACY_CPU_OPTIONS if legacy else {})}
 
 
 def _trace_context():

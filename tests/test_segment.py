@@ -374,12 +374,11 @@ def test_quick_compile_tile_picks_the_emitters_per_tile():
     tests/test_core.py, whose traced programmes compile without the CPU options)."""
     from jaxqpso import _segment, set_quick_compile_tile
 
-    assert _segment._LEGACY_CPU_OPTIONS == {"xla_cpu_use_fusion_emitters": False}
-    assert _segment._QUICK_CPU_OPTIONS == {"xla_backend_optimization_level": 1}
+    assert _segment._LEGACY_CPU_OPTIONS == {"xla_cpu_use_fusion_emitters": False,
+                                            "xla_backend_optimization_level": 1}  # fmt: skip
     ynn = _segment._ynn_off()
     assert ynn in ({}, {"xla_cpu_experimental_ynn_fusion_type": ""})
-    legacy = {**ynn, **_segment._LEGACY_CPU_OPTIONS}
-    quick = {**legacy, **_segment._QUICK_CPU_OPTIONS}
+    quick = {**ynn, **_segment._LEGACY_CPU_OPTIONS}  # the legacy emitters at LLVM -O1
     assert [_segment._cpu_options("swarm+exact", t) for t in (1, 8, 64, 512)] == [
         quick, quick, ynn, ynn]  # fmt: skip
     assert _segment._cpu_options("exact", 8) == quick
