@@ -36,11 +36,10 @@ Writes bench/results/late_segments_<dtype>.json and .md.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import subprocess
 from pathlib import Path
+
+from _results import record
 
 RESULTS = Path(os.environ.get("JAXQPSO_BENCH_RESULTS") or Path(__file__).parent / "results")
 WIDTH = 512
@@ -54,8 +53,6 @@ def _probe(lay, prob, settings):
 
     from jaxqpso import _exchange as ex
 
-    dtype = prob.coef.dtype
-    tol = ex._tolerance(dtype)
     offsets, st = ex.grid_stage(lay, prob, settings)
     prep = ex._finish_prepare(lay, prob, st, settings)
 
@@ -63,8 +60,7 @@ def _probe(lay, prob, settings):
         row = ex._continuous_row(lay, prob, offsets,
                                  st._replace(x=x, fam=pts.fam, tau=pts.tau, sgn=pts.sgn),
                                  settings.polish_steps)  # fmt: skip
-        met = -row.r <= 10 * tol * jnp.maximum(1.0, jnp.abs(x[lay.d]))
-        return row, met
+        return row, ex.meets_rows(lay, x, -row.r)
 
     pts = prep.pts_n
     row, met_newton = priced(prep.x_n, pts)
@@ -112,13 +108,10 @@ def run(name: str, ps, dtype) -> dict:
     sol = jit(lambda prob: ex.solve(lay, prob, settings))(problems)
     probed = jit(lambda prob: _probe(lay, prob, settings))(problems)
     met_newton, met_step, obj2 = (np.asarray(a) for a in probed)
-    prob = scaled(problems)
-    x = np.asarray(sol.x, np.float64)
-    weight = np.asarray(prob.weight, np.float64)
-    obj = (x[lay.d:lay.d + 2] * weight).sum(axis=0) + settings.penalty * x[-1]
+    cost = ex.cost_vector(scaled(problems), lay.d, settings.penalty)
+    obj = (np.asarray(cost, np.float64) * np.asarray(sol.x, np.float64)).sum(axis=0)
     late = ~np.asarray(sol.early)
-    tol = 10 * ex._tolerance(dtype)
-    still = np.asarray(sol.violation) > tol * np.maximum(1.0, np.abs(x[lay.d]))
+    still = ~np.asarray(ex.meets_rows(lay, sol.x, sol.violation))
     rest = (np.abs(ps["v0"]) + np.abs(ps["v1"]) + np.abs(ps["a0"]) + np.abs(ps["a1"])) == 0
     rel = (np.asarray(obj2, np.float64) - obj) / np.maximum(np.abs(obj), 1e-30)
     step = late & met_step
@@ -154,18 +147,12 @@ def main() -> None:
     dtype = jnp.float64 if args.x64 else jnp.float32
     rows = [run("random_problems(3, 512)", reference.random_problems(3, WIDTH), dtype),
             run("mixed_problems(0, 512)", reference.mixed_problems(0, WIDTH), dtype)]  # fmt: skip
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True, cwd=Path(__file__).parent).stdout.strip()  # fmt: skip
     dname = "float64" if args.x64 else "float32"
-    result = dict(
-        command="python bench/late_segments.py" + (" --x64" if args.x64 else ""), commit=commit,
-        device=f"{jax.devices()[0]} ({os.cpu_count()} cores, {platform.machine()})",
-        jax=jax.__version__, dtype=dname, degree=DEGREE, sets=rows,
-    )  # fmt: skip
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"late_segments_{dname}.json").write_text(json.dumps(result, indent=1) + "\n")
+    result, _ = record("late_segments.py", RESULTS, f"late_segments_{dname}", dtype=dname,
+                       degree=DEGREE, batch=WIDTH, sets=rows)  # fmt: skip
+    device = f"{result['device']} ({result['cpu_count']} cores, {result['machine']})"
     lines = [
-        f"`{result['command']}` on {commit}: {result['device']}, jax {result['jax']}, {dname}, "
+        f"`{result['command']}` on {result['commit'][:7]}: {device}, jax {result['jax']}, {dname}, "
         f"degree {DEGREE}, one tile of {WIDTH}.",
         "",
         "| set | late (rest-to-rest) | met by Newton's point | met after one active-set step "

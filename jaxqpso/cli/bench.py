@@ -28,6 +28,8 @@ BENCHES = {
     "cli_cache": ("the CLI's compilation cache: first and second run of 20 rows", "1 min", ()),
     "core_quality": ("planner core against dense-grid LP optima and the continuous optimum",
                      "30 min (LP cache: 10 min)", ("scipy", "ruckig")),
+    "cpu_options": ("the CPU tile programmes' compiler options against others, one process",
+                    "6 min", ()),
     "core_speed": ("throughput per solver, ruckig, compile time, memory, latency, gradients",
                    "10 min", ("ruckig",)),
     "exact_profile": ("the exact solve's parts timed alone at 8, 64 and 512 segments", "5 min",
